@@ -13,13 +13,13 @@ by an edit on every frame: the coat's sigma_s' swings by +-50 % (a sine over
 
 and then the panel (imgui, including the live R(r) plot) and the buffer swap.
 
-Baselines, measured in the same run and the same window:
+The editor draws a display mesh by default (``--display-faces auto``: one
+triangle per 10 pixels of the picture, a decimation onto a subset of the
+vertices whose radiance is unchanged) and does the dot product on the CPU on
+llvmpipe (``Renderer(dot_product="auto")``).  Baselines, measured in the same
+run:
 
-* the same edits with the dot product done on the CPU (numpy: three float32
-  (n, 64) @ (64,) products over a channel-major copy of the transports made
-  once, then the per-vertex radiance uploaded with
-  ``Renderer.set_vertex_radiance`` and drawn without the compute pass), i.e.
-  the frame without the GPU dot product;
+* the same edits in an editor drawing the full mesh (``display_faces=None``);
 * recomputing the transports for each edit (what a renderer without the
   precomputed, material-independent transports would need): the precompute
   time, when this run made it (not when it came from the cache).
@@ -29,7 +29,7 @@ The ratios baseline / editor are what to compare across machines.
 Without a display (no DISPLAY) it starts a private Xvfb; OpenGL is then
 Mesa's llvmpipe.  Run by hand:
 
-    .venv/bin/python benchmarks/bench_editor.py [--frames 120] [--edge-mm 0.8] [--size 800x600]
+    .venv/bin/python benchmarks/bench_editor.py [--frames 120] [--edge-mm 0.8] [--size 800x600] [--display-faces N]
 
 The first run precomputes the transports (~1 min) into the user cache
 (``--cache``); later runs load them.
@@ -64,7 +64,8 @@ def _median(xs) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=120, help="frames with a moving slider (default 120)")
-    ap.add_argument("--baseline-frames", type=int, default=30, help="frames of the CPU dot-product baseline")
+    ap.add_argument("--baseline-frames", type=int, default=40, help="frames of the full-mesh baseline")
+    ap.add_argument("--display-faces", type=int, default=None, help="triangles drawn (default: one per 10 pixels)")
     ap.add_argument("--size-mm", type=float, default=156.0)
     ap.add_argument("--edge-mm", type=float, default=0.8, help="remesh edge (0.8: ~106k vertices)")
     ap.add_argument("--size", default="800x600")
@@ -85,8 +86,28 @@ def main() -> None:
             xvfb.stop()
 
 
+def _slider_frames(app, coat, n: int) -> tuple[list, float]:
+    """n frames with an edit on each (the coat's sigma_s' on a sine): per-frame timings, wall time."""
+
+    def slider(k: int) -> list:
+        return (coat.sigma_s_prime * (1.0 + 0.5 * math.sin(2.0 * math.pi * k / 60.0))).tolist()
+
+    for k in range(5):  # warm-up: shader compilation, imgui's first frames
+        app.edit(st.SetLayerParam(0, "sigma_s_prime", slider(k)), raise_errors=True)
+        app.frame()
+    rows = []
+    t_all = time.perf_counter()
+    for k in range(n):
+        t = time.perf_counter()
+        app.edit(st.SetLayerParam(0, "sigma_s_prime", slider(k)), raise_errors=True)
+        app.frame()
+        rows.append(dict(app.timings, frame_ms=1e3 * (time.perf_counter() - t)))
+    return rows, time.perf_counter() - t_all
+
+
 def _run(a, w: int, h: int) -> None:
     from layerlux.editor.app import EditorApp
+    from layerlux.render import default_display_faces
 
     stack = LayerStack.from_json(REPO / "sample_data" / "two_layer.json")
     t0 = time.perf_counter()
@@ -94,7 +115,11 @@ def _run(a, w: int, h: int) -> None:
     t_mesh = time.perf_counter() - t0
     state = st.EditorState(stack=stack, basis=st.BasisSpec("box", 64))
     cache = Path(a.cache) if a.cache else default_cache_dir()
-    with EditorApp(mesh, state, size=(w, h), vsync=False, cache=cache, title="bench_editor") as app:
+    budget = a.display_faces if a.display_faces is not None else default_display_faces((w, h))
+    coat = stack.layers[0]
+    t0 = time.perf_counter()
+    with EditorApp(mesh, state, size=(w, h), vsync=False, cache=cache, title="bench_editor", display_faces=budget) as app:
+        t_open = time.perf_counter() - t0
         t0 = time.perf_counter()
         app.wait_precompute()
         t_pre = time.perf_counter() - t0
@@ -102,46 +127,15 @@ def _run(a, w: int, h: int) -> None:
         print(f"bunny {mesh.n_vertices} vertices / {mesh.n_faces} triangles ({t_mesh:.1f} s to load and remesh), "
               f"{w}x{h}, 64 box functions; window {app.window.buffer_size[0]}x{app.window.buffer_size[1]} "
               f"(panel + picture)")  # fmt: skip
+        d = app.display
+        print(f"drawn: {d.n_faces if d else mesh.n_faces} triangles / {d.n_vertices if d else mesh.n_vertices} vertices "
+              f"(window opened with the decimation in {t_open:.1f} s); dot product: {app.renderer.dot_product}")  # fmt: skip
         print(f"transports: {app.transport_status} ({t_pre:.1f} s until the first frame)")
         computed = "from the cache" not in app.transport_status
-        coat = stack.layers[0]
-
-        def slider(k: int) -> list:
-            return (coat.sigma_s_prime * (1.0 + 0.5 * math.sin(2.0 * math.pi * k / 60.0))).tolist()
-
-        for k in range(5):  # warm-up: shader compilation, imgui's first frames
-            app.edit(st.SetLayerParam(0, "sigma_s_prime", slider(k)), raise_errors=True)
-            app.frame()
-
-        rows = []
-        t_all = time.perf_counter()
-        for k in range(a.frames):
-            t = time.perf_counter()
-            app.edit(st.SetLayerParam(0, "sigma_s_prime", slider(k)), raise_errors=True)
-            app.frame()
-            rows.append(dict(app.timings, frame_ms=1e3 * (time.perf_counter() - t)))
-        t_all = time.perf_counter() - t_all
-
-        # baseline: the dot product on the CPU, the per-vertex radiance uploaded, then the same frame
-        r = app.renderer
-        # channel-major float32 copy made once, so each edit is 3 contiguous (n, 64) @ (64,) products
-        cells = np.ascontiguousarray(np.transpose(r.transport.cells, (2, 0, 1)), dtype=np.float32)
-        base = []
-        for k in range(a.baseline_frames):
-            t = time.perf_counter()
-            s = st.SetLayerParam(0, "sigma_s_prime", slider(k)).apply(app.state)
-            app.state = s  # not app.edit: the editor's own path would overwrite the radiance
-            res = app.edit_path.cell_values(s.stack)
-            tc = time.perf_counter()
-            v = (res.values / math.pi).astype(np.float32)  # L = (1/pi) sum_j v_j T_cell[o, j]
-            L = np.stack([cells[c] @ v[c] for c in range(3)], axis=1)  # (n, 3), W sr^-1 mm^-2
-            td = time.perf_counter()
-            r.set_vertex_radiance(L, eta=s.eta, roughness=s.roughness)
-            tu = time.perf_counter()
-            app._scene_dirty = True
-            app.frame()
-            base.append(dict(app.timings, cpu_dot_ms=1e3 * (td - tc), upload_ms=1e3 * (tu - td),
-                             frame_ms=1e3 * (time.perf_counter() - t)))  # fmt: skip
+        rows, t_all = _slider_frames(app, coat, a.frames)
+    with EditorApp(mesh, state, size=(w, h), vsync=False, cache=cache, title="bench_editor full") as app:
+        app.wait_precompute()
+        base, _ = _slider_frames(app, coat, a.baseline_frames)
 
     def m(key, rs=rows):
         return _median([x[key] for x in rs])
@@ -152,21 +146,18 @@ def _run(a, w: int, h: int) -> None:
     print(f"  median frame {frame:.1f} ms = {1e3 / frame:.1f} fps (mean over the run {a.frames / t_all:.1f} fps; target 60)")
     print("  per frame, medians:")
     print(f"    edit path       {m('edit_ms'):7.2f} ms  (profile {m('profile_ms'):.2f} + projection "
-          f"{m('projection_ms'):.2f} + upload {m('upload_ms'):.2f})")  # fmt: skip
-    print(f"    scene draw      {m('draw_ms'):7.2f} ms  (dot product compute pass + raster, finished)")
+          f"{m('projection_ms'):.2f} + upload {m('upload_ms'):.2f}, the CPU dot product included on llvmpipe)")  # fmt: skip
+    print(f"    scene draw      {m('draw_ms'):7.2f} ms  (raster, finished)")
     print(f"    scene total     {m('scene_ms'):7.2f} ms  (edit path + draw + captured-energy check)")
     print(f"    blit to window  {m('blit_ms'):7.2f} ms")
     print(f"    imgui panel     {m('panel_ms'):7.2f} ms  (widgets, R(r) plot, imgui draw)")
     print(f"    swap + events   {m('swap_ms'):7.2f} ms  (presenting the window through Xvfb)")
-    print(f"  edit path / draw = {m('edit_ms') / m('draw_ms'):.3f}")
     bframe = m("frame_ms", base)
     print()
-    print(f"baseline, the dot product on the CPU (numpy), {a.baseline_frames} frames:")
-    print(f"  median frame {bframe:.1f} ms = {1e3 / bframe:.1f} fps; CPU dot product {m('cpu_dot_ms', base):.1f} ms, "
-          f"radiance upload {m('upload_ms', base):.2f} ms, draw without the dot pass {m('draw_ms', base):.1f} ms")  # fmt: skip
+    print(f"baseline, the full mesh drawn ({mesh.n_faces} triangles), {a.baseline_frames} frames:")
+    print(f"  median frame {bframe:.1f} ms = {1e3 / bframe:.1f} fps; edit path {m('edit_ms', base):.1f} ms, "
+          f"draw {m('draw_ms', base):.1f} ms, swap {m('swap_ms', base):.1f} ms")  # fmt: skip
     print(f"  ratio baseline frame / editor frame = {bframe / frame:.2f}")
-    print(f"  ratio CPU dot product / editor edit path + draw = "
-          f"{(m('cpu_dot_ms', base) + m('draw_ms', base)) / (m('edit_ms') + m('draw_ms')):.2f}")
     if computed:
         print(f"baseline, recomputing the transports per edit: {t_pre:.1f} s = {1e3 * t_pre / frame:.0f} x the editor's frame")
     else:

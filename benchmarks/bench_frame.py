@@ -7,9 +7,16 @@ upload + the per-vertex dot product + the draw (finished: glFinish), for the
 material edit alternates the bottom layer's absorption (skin1 <-> 1.3x) so
 every frame really recomputes.  Baselines measured in the same run: the same
 dot product in numpy on the CPU (float32 matmul over the stored cells), and
-the dot product in the vertex shader instead of the compute pass.  Run by hand:
+the dot product in the vertex shader instead of the compute pass.
 
-    .venv/bin/python benchmarks/bench_frame.py [--edge-mm 0.8] [--size-mm 156]
+Then the same frame drawn through display meshes (``render.display_mesh``:
+quadric decimation onto a subset of the vertices, the transports unchanged)
+of a few triangle budgets, with the image error against the full mesh's frame
+(relative RMSE of the RGB radiance over the pixels both cover, and the 95th
+percentile of the per-pixel relative luminance error over the lit ones), and
+a redraw after a camera move alone (no dot product).  Run by hand:
+
+    .venv/bin/python benchmarks/bench_frame.py [--edge-mm 0.8] [--size-mm 156] [--cache DIR]
 """
 
 from __future__ import annotations
@@ -29,13 +36,17 @@ from _common import machine  # noqa: E402
 from layerlux.profiles import LayerStack, reflectance  # noqa: E402
 from layerlux.profiles.wavelet import choose_r_max, make_basis  # noqa: E402
 from layerlux.render import (  # noqa: E402
+    Camera,
     DirectionalLight,
     Lighting,
     Renderer,
     cell_values_of,
     create_context,
+    default_cache_dir,
+    default_display_faces,
+    display_mesh,
     load_mesh,
-    precompute,
+    load_or_precompute,
     profile_grid_for,
 )
 
@@ -56,6 +67,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--size-mm", type=float, default=156.0)
     ap.add_argument("--edge-mm", type=float, default=0.8)
+    ap.add_argument("--cache", default=str(default_cache_dir()), help="transport cache directory")
+    ap.add_argument("--only-display", action="store_true", help="skip the vertex-shader and float32 rows")
     a = ap.parse_args()
     stack = LayerStack.from_json(REPO / "sample_data" / "two_layer.json")
     coat, skin = stack.layers
@@ -64,7 +77,7 @@ def main() -> None:
     basis = make_basis("box", choose_r_max(stack, 0.999, mesh.diameter_mm), 64)
     light = Lighting((DirectionalLight([0.216, -0.713, -0.667], 1.0),))
     ctx = create_context()
-    transport = precompute(mesh, light, basis.edges_mm, eta=coat.eta, ctx=ctx)
+    transport, _ = load_or_precompute(mesh, light, basis.edges_mm, eta=coat.eta, ctx=ctx, cache=a.cache)
     print(f"# {machine()}; {ctx.info['GL_RENDERER']}; load average {os.getloadavg()[0]:.2f}")
     print(f"bunny {mesh.n_vertices} vertices / {mesh.n_faces} triangles, 800x600, 64 box functions, "
           f"{transport.n_cells - transport.first_pair_cell} cells stored per vertex and channel "
@@ -81,8 +94,8 @@ def main() -> None:
     R = reflectance(stack, r)
     t_project = med(lambda: basis.cell_values(basis.project(r, R)))
     rows = {}
-    for dot in ("compute", "vertex"):
-        for prec in ("float16", "float32"):
+    for dot in ("cpu", "compute") if a.only_display else ("cpu", "compute", "vertex"):
+        for prec in ("float32",) if dot == "cpu" else ("float16",) if a.only_display else ("float16", "float32"):
             with Renderer(mesh, transport, light, size=(800, 600), precision=prec, dot_product=dot, ctx=ctx) as rd:
                 rd.set_material(stack, basis)
                 rd.draw()
@@ -107,17 +120,60 @@ def main() -> None:
     t_numpy_full = med(lambda: np.einsum("ojc,cj->oc", full, vfull), repeat=3)
     print(f"profile R(r) on the basis grid ({r.size} radii): {t_profile:.2f} ms")
     print(f"projection + cell values: {t_project:.3f} ms")
-    print("| dot product | storage | upload ms | dot pass ms | draw ms (dot + raster) | frame ms (edit -> finished) | readback ms |")
+    print("| dot product | storage | upload ms (cpu: with the dot product) | dot pass ms | redraw ms (no edit: raster; "
+          "vertex: dot + raster) | frame ms (edit -> finished) | readback ms |")  # fmt: skip
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for (dot, prec), (up, dr, fr, rb) in ((k_, v_) for k_, v_ in rows.items() if len(k_) == 2):
         dp = rows.get((dot, prec, "pass"))
-        print(f"| {dot} | {prec} | {up:.3f} | {dp:.1f} |" if dp else f"| {dot} | {prec} | {up:.3f} | (in VS) |", end="")
+        where = "(in upload)" if dot == "cpu" else "(in VS)"
+        print(f"| {dot} | {prec} | {up:.3f} | {dp:.1f} |" if dp else f"| {dot} | {prec} | {up:.3f} | {where} |", end="")
         print(f" {dr:.1f} | {fr:.1f} | {rb:.1f} |")
     base = rows[("compute", "float16")][2]
+    print(f"ratio: frame(cpu dot product, the default on llvmpipe) / frame(compute pass, float16) = "
+          f"{rows[('cpu', 'float32')][2] / base:.2f}")  # fmt: skip
     print(f"numpy CPU dot product, same cells: {t_numpy_mm:.1f} ms (einsum), {t_numpy:.1f} ms (broadcast); "
           f"all 64 cells: {t_numpy_full:.1f} ms")  # fmt: skip
-    print(f"ratios: frame(compute, float16) / frame(vertex, float16) = {base / rows[('vertex', 'float16')][2]:.2f}; "
-          f"dot pass / numpy dot = {rows[('compute', 'float16', 'pass')] / t_numpy_mm:.2f}")  # fmt: skip
+    if not a.only_display:
+        print(f"ratios: frame(compute, float16) / frame(vertex, float16) = {base / rows[('vertex', 'float16')][2]:.2f}; "
+              f"dot pass / numpy dot = {rows[('compute', 'float16', 'pass')] / t_numpy_mm:.2f}")  # fmt: skip
+
+    # -- display meshes: fewer triangles drawn, same transports ----------------------------------
+    size = (800, 600)
+    camera = Camera.auto(mesh, size[0] / size[1])
+    moved = Camera(camera.origin + 0.02 * np.linalg.norm(camera.origin - camera.target) * np.array([1.0, 0, 0]),
+                   camera.target, camera.up, camera.fov_deg)  # fmt: skip
+    cams = [camera, moved]
+    with Renderer(mesh, transport, light, size=size, camera=camera, ctx=ctx) as rd:
+        rd.set_material(stack, basis)
+        ref = rd.render()
+        t_full = med(lambda: (rd.set_material(next_stack(), basis), rd.draw()))
+        t_full_cam = med(lambda: (rd.set_camera(cams[next_stack() is stack]), rd.draw()))
+    print()
+    print(f"display meshes (800x600; default budget for this size: {default_display_faces(size)} triangles); "
+          f"image error against the full mesh's frame ({mesh.n_faces} triangles)")  # fmt: skip
+    print("| triangles drawn | vertices (dot products) | decimation s | edit -> finished frame ms | camera move -> frame ms "
+          "| ratio to full mesh | image rel. RMSE | p95 rel. error (lit pixels) |")  # fmt: skip
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print(f"| {mesh.n_faces} (full mesh) | {mesh.n_vertices} | - | {t_full:.1f} | {t_full_cam:.1f} | 1.00 | 0 | 0 |")
+    for budget in (96_000, default_display_faces(size), 24_000, 12_000):
+        t0 = time.perf_counter()
+        disp = display_mesh(mesh, budget)
+        t_dec = time.perf_counter() - t0
+        with Renderer(mesh, transport, light, size=size, camera=camera, display=disp, ctx=ctx) as rd:  # auto: cpu
+            rd.set_material(stack, basis)
+            img = rd.render()
+            t_frame = med(lambda: (rd.set_material(next_stack(), basis), rd.draw()))
+            t_cam = med(lambda: (rd.set_camera(cams[next_stack() is stack]), rd.draw()))
+        both = (img[..., 3] > 0) & (ref[..., 3] > 0)
+        d = img[..., :3][both] - ref[..., :3][both]
+        rmse = float(np.sqrt(np.mean(d**2)) / np.sqrt(np.mean(ref[..., :3][both] ** 2)))
+        lum = np.array([0.2126, 0.7152, 0.0722], np.float32)
+        lr, li = ref[..., :3][both] @ lum, img[..., :3][both] @ lum
+        lit = lr > 0.05 * np.percentile(lr, 99)
+        p95 = float(np.percentile(np.abs(li[lit] - lr[lit]) / lr[lit], 95))
+        print(f"| {disp.n_faces} | {disp.n_vertices} | {t_dec:.1f} | {t_frame:.1f} | {t_cam:.1f} | "
+              f"{t_frame / t_full:.2f} | {rmse:.4f} | {p95:.4f} |")  # fmt: skip
+    print(f"load average at the end: {os.getloadavg()[0]:.2f}")
     ctx.release()
 
 

@@ -4,7 +4,8 @@ The seed paper's sec. 7 as a pipeline of one module per step:
 
 * :mod:`~layerlux.render.mesh` -- :class:`Mesh`: PLY/OBJ/STL/OFF through
   pymeshlab, repaired, scaled to mm, optionally remeshed; per-vertex normals
-  and areas.
+  and areas; :func:`display_mesh`, a coarser triangulation over a subset of
+  the vertices for drawing fast.
 * :mod:`~layerlux.render.lighting` -- directional and point lights and a
   lat-long environment map; per-vertex irradiance with the entry Fresnel term
   and shadow-map visibility.
@@ -44,7 +45,18 @@ from .lighting import (
     load_environment,
     parse_light,
 )
-from .mesh import MESH_SUFFIXES, Mesh, choose_edge_length, icosphere, load_mesh, mesh_from_arrays, remesh
+from .mesh import (
+    MESH_SUFFIXES,
+    DisplayMesh,
+    Mesh,
+    choose_edge_length,
+    default_display_faces,
+    display_mesh,
+    icosphere,
+    load_mesh,
+    mesh_from_arrays,
+    remesh,
+)
 from .renderer import Camera, Renderer, cell_values_of, profile_grid_for, read_exr, tonemap, write_exr, write_png
 from .transport import (
     CacheError,
@@ -72,6 +84,9 @@ __all__ = [
     "remesh",
     "icosphere",
     "choose_edge_length",
+    "DisplayMesh",
+    "display_mesh",
+    "default_display_faces",
     "DirectionalLight",
     "PointLight",
     "EnvironmentMap",

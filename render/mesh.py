@@ -35,6 +35,9 @@ __all__ = [
     "remesh",
     "icosphere",
     "choose_edge_length",
+    "DisplayMesh",
+    "display_mesh",
+    "default_display_faces",
 ]
 
 #: file types pymeshlab reads that this module accepts
@@ -450,3 +453,100 @@ def choose_edge_length(
         area = _positive(surface_area_mm2, "surface_area_mm2")
         h = max(h, math.sqrt(area / (_AREA_PER_VERTEX * int(max_vertices))))
     return h
+
+
+# -- a coarser triangulation for drawing ---------------------------------------------
+@dataclass(frozen=True, eq=False)
+class DisplayMesh:
+    """A coarser triangulation of a mesh over a subset of its own vertices.
+
+    The transports and the radiance are exact at every vertex of the source
+    mesh; a display mesh draws only some of those vertices, so the renderer
+    evaluates the dot product at ``vertex_index`` only and the rasteriser has
+    fewer, larger triangles to fill.  Between its vertices the radiance is
+    interpolated linearly over a longer distance (the approximation; its image
+    error is measured in ``benchmarks/bench_frame.py``).
+
+    Attributes
+    ----------
+    mesh : Mesh
+        The display triangulation.  Positions and normals are the source's at
+        ``vertex_index`` (the smooth normals of the fine surface); areas are
+        those of the display triangles (not used for light transport).
+    vertex_index : (n_display,) int64
+        For each display vertex, its index in the source mesh.
+    source_vertices : int
+        Vertex count of the source mesh.
+    """
+
+    mesh: Mesh
+    vertex_index: np.ndarray
+    source_vertices: int
+
+    @property
+    def n_vertices(self) -> int:
+        return self.mesh.n_vertices
+
+    @property
+    def n_faces(self) -> int:
+        return self.mesh.n_faces
+
+
+def default_display_faces(size) -> int:
+    """A triangle budget for drawing at ``size`` = (width, height) pixels: one
+    triangle per 10 pixels of the frame (48,000 at 800x600).  A closed mesh
+    shows about half of its triangles and covers part of the frame, so the
+    visible triangles are then ~5-10 pixels each: large enough for llvmpipe's
+    per-triangle set-up not to dominate, small enough that the silhouette and
+    the interpolated radiance stay smooth at that resolution."""
+    w, h = (int(x) for x in size)
+    return max(1000, (w * h) // 10)
+
+
+def display_mesh(mesh: Mesh, max_faces: int) -> DisplayMesh:
+    """A :class:`DisplayMesh` of at most ``max_faces`` triangles.
+
+    Quadric edge-collapse decimation (pymeshlab, Garland & Heckbert 1997) with
+    the collapsed vertex kept at one of the edge's two end points
+    (``optimalplacement=False``), so every display vertex *is* a source
+    vertex and its radiance is the source's exactly; topology and face
+    orientation are preserved.  A mesh already within the budget is returned
+    whole (``vertex_index`` = all vertices).
+    """
+    import pymeshlab as ml
+    from scipy.spatial import cKDTree
+
+    if isinstance(max_faces, bool) or not isinstance(max_faces, (int, np.integer)) or max_faces < 4:
+        raise ValueError(f"max_faces must be an integer >= 4, got {max_faces!r}")
+    n = mesh.n_vertices
+    if mesh.n_faces <= max_faces:
+        return DisplayMesh(mesh, np.arange(n, dtype=np.int64), n)
+    ms = ml.MeshSet()
+    ms.add_mesh(ml.Mesh(vertex_matrix=np.asarray(mesh.positions_mm, dtype=np.float64), face_matrix=mesh.faces))
+    ms.meshing_decimation_quadric_edge_collapse(
+        targetfacenum=int(max_faces),
+        optimalplacement=False,
+        preservetopology=True,
+        preservenormal=True,
+        planarquadric=True,
+        qualitythr=0.5,
+        autoclean=True,
+    )
+    m = ms.current_mesh()
+    v, f = m.vertex_matrix(), m.face_matrix()
+    dist, index = cKDTree(mesh.positions_mm).query(v)
+    if np.any(dist > 1e-9 * max(mesh.diameter_mm, 1.0)) or np.unique(index).size != index.size:
+        raise RuntimeError("the decimation moved vertices off the source mesh; cannot map its radiance")
+    f = f.astype(np.int64)
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    areas = np.zeros(v.shape[0])
+    for k in range(3):
+        np.add.at(areas, f[:, k], np.linalg.norm(cross, axis=1) / 6.0)
+    arrays = [np.asarray(mesh.positions_mm)[index], f.astype(np.int32), np.asarray(mesh.normals)[index], areas]
+    for a in arrays:
+        a.setflags(write=False)
+    note = f"display mesh: {f.shape[0]} of {mesh.n_faces} triangles, {index.size} of {n} vertices (quadric decimation)"
+    disp = Mesh(*arrays, unit_mm=mesh.unit_mm, source=mesh.source, notes=mesh.notes + (note,), closed=_is_closed(f))
+    index = index.astype(np.int64)
+    index.setflags(write=False)
+    return DisplayMesh(disp, index, n)

@@ -10,9 +10,13 @@ with v = basis.cell_values(basis.project(r, R(r))) the profile of the current
 material on the cells of the partition.  A material edit changes only v (3 x
 n_cells numbers): profile -> projection -> cell values -> upload -> draw.
 
-The dot product runs once per vertex per frame, in a compute pass before the
-draw (or, with ``dot_product="vertex"``, in the vertex shader as in the
-paper).  Cells below ``transport.first_pair_cell`` hold only the vertex's own
+The dot product runs once per vertex per material change: in a compute pass
+before the draw, in the vertex shader as in the paper (``dot_product=
+"vertex"``), or on the CPU with numpy (``"cpu"``: the per-vertex radiance is
+uploaded).  The default, ``"auto"``, takes the compute pass on a GPU and the
+CPU on a software rasteriser (Mesa's llvmpipe), where both run on the same
+cores and numpy's vectorised float32 matrix-vector products are several
+times faster than llvmpipe's shader (``benchmarks/bench_frame.py``).  Cells below ``transport.first_pair_cell`` hold only the vertex's own
 disc, E_o pi (min(e_j+1, rho)^2 - min(e_j, rho)^2), so they are summed in
 closed form from a cumulative table of the cell values instead of being
 stored (about half of 64 geometric cells on the meshes of the benchmarks).
@@ -338,11 +342,14 @@ class Renderer:
 
     Per frame, the diffuse radiance of each vertex (the dot product of its
     transports with the material's cell values) is computed once per vertex,
-    by a compute shader before the draw (``dot_product="compute"``, the
-    default) or in the vertex shader (``"vertex"``, the seed paper's
-    arrangement).  The two give the same image; on llvmpipe the compute pass
-    is several times faster, because the vertex pipeline shades a vertex
-    shared by several triangles more than once (``benchmarks/bench_frame.py``).
+    by a compute shader before the draw (``dot_product="compute"``), in the
+    vertex shader (``"vertex"``, the seed paper's arrangement) or by numpy on
+    the CPU (``"cpu"``, float32 whatever ``precision`` says; the radiance is
+    uploaded).  All give the same image; on llvmpipe the compute pass is
+    several times faster than the vertex shader, because the vertex pipeline
+    shades a vertex shared by several triangles more than once, and numpy
+    faster again (``benchmarks/bench_frame.py``).  ``"auto"`` (the default)
+    is "cpu" on a software renderer and "compute" on a GPU.
 
     Parameters
     ----------
@@ -357,8 +364,18 @@ class Renderer:
         Default :meth:`Camera.auto`.
     precision : {"float16", "float32"}
         Storage of the transports on the GPU.
-    dot_product : {"compute", "vertex"}
+    dot_product : {"auto", "compute", "vertex", "cpu"}
+    display : DisplayMesh, optional
+        Draw this coarser triangulation of ``mesh`` (:func:`~layerlux.render.mesh.display_mesh`)
+        instead of ``mesh`` itself: the dot product runs at its vertices only
+        (a subset of the mesh's, so their radiance is unchanged) and the
+        rasteriser fills fewer, larger triangles.  The transports stay those of
+        the full mesh.  Default: draw ``mesh``.
     ctx : moderngl.Context, optional
+
+    The dot product runs only when the material has changed since the last
+    frame: a redraw after :meth:`set_camera` alone rasterises again and
+    reuses the per-vertex radiance (``dot_product="compute"``).
     """
 
     def __init__(
@@ -370,7 +387,8 @@ class Renderer:
         size=(800, 600),
         camera: Camera | None = None,
         precision: str = "float16",
-        dot_product: str = "compute",
+        dot_product: str = "auto",
+        display=None,
         ctx=None,
     ):
         import moderngl
@@ -382,9 +400,14 @@ class Renderer:
             )
         if precision not in ("float16", "float32"):
             raise ValueError(f"precision must be 'float16' or 'float32', got {precision!r}")
-        if dot_product not in ("compute", "vertex"):
-            raise ValueError(f"dot_product must be 'compute' or 'vertex', got {dot_product!r}")
+        if dot_product not in ("auto", "compute", "vertex", "cpu"):
+            raise ValueError(f"dot_product must be 'auto', 'compute', 'vertex' or 'cpu', got {dot_product!r}")
         w, h = _size(size)
+        if display is not None and (display.source_vertices != mesh.n_vertices):
+            raise ValueError(
+                f"the display mesh was made from a mesh of {display.source_vertices} vertices, not this one "
+                f"({mesh.n_vertices})"
+            )
         if transport.visibility.shape[1] != len(lighting.lights):
             raise ValueError(
                 f"the transport was made with {transport.visibility.shape[1]} light(s), the lighting has "
@@ -396,13 +419,17 @@ class Renderer:
         self.size = (w, h)
         self.precision = precision
         self.dot_product = dot_product
+        self.display = display
         self.camera = camera if camera is not None else Camera.auto(mesh, w / h)
         self.eta = 1.0
         self.roughness = 0.3
         self._values = None
         self._direct = False
+        self._dot_stale = True
         self._own_ctx = ctx is None
         self.ctx = _gl.create_context() if ctx is None else ctx
+        if dot_product == "auto":
+            self.dot_product = "cpu" if is_software_renderer(self.ctx) else "compute"
         self._objects: list = []
         try:
             self._build(moderngl)
@@ -418,7 +445,13 @@ class Renderer:
     def _build(self, moderngl) -> None:
         ctx = self.ctx
         t, mesh = self.transport, self.mesh
-        n, n_cells = t.n_vertices, t.n_cells
+        # the vertices drawn (all of the mesh's, or the display mesh's subset of them)
+        if self.display is None:
+            rows, drawn = slice(None), mesh
+        else:
+            rows, drawn = np.asarray(self.display.vertex_index), self.display.mesh
+        self._rows, self._drawn = rows, drawn
+        n, n_cells = drawn.n_vertices, t.n_cells
         j0 = int(min(max(t.first_pair_cell, 0), n_cells))
         n_lights = max(len(self.lighting.lights), 1)
         half = self.precision == "float16"
@@ -433,10 +466,11 @@ class Renderer:
                 fragment_shader=_FS.format(n_lights=n_lights, fresnel=_gl.GLSL_FRESNEL),
             )
         )
-        self.dot_prog = None if in_vs else self._keep(ctx.compute_shader(_DOT_CS.format(diffuse=diffuse)))
+        on_cpu = self.dot_product == "cpu"
+        self.dot_prog = None if (in_vs or on_cpu) else self._keep(ctx.compute_shader(_DOT_CS.format(diffuse=diffuse)))
 
         # stored transports: cells j0.., (n, 3, n_stored), scaled per cell and channel for float16
-        cells = np.transpose(np.asarray(t.cells[:, j0:, :], dtype=np.float32), (0, 2, 1))
+        cells = np.transpose(np.asarray(t.cells[rows, j0:, :], dtype=np.float32), (0, 2, 1))
         if half:
             peak = np.max(cells, axis=0) if n_stored else np.zeros((3, 0), np.float32)
             scale = np.where(peak > 0, _HALF_TARGET / np.where(peak > 0, peak, 1.0), 1.0).astype(np.float32)
@@ -448,6 +482,9 @@ class Renderer:
             data = cells
         self._scale = scale
         self.buffers = {}
+        if on_cpu:  # channel-major float32 copy: three contiguous (n, n_stored) @ (n_stored,) products
+            self._cpu_cells = np.ascontiguousarray(np.transpose(cells, (1, 0, 2)))
+            data = np.zeros(4, np.uint32)  # the shader does not read the stored cells
 
         def buffer(slot, array=None, reserve=None):
             if array is not None:
@@ -461,20 +498,24 @@ class Renderer:
         buffer(0, data)
         buffer(1, reserve=3 * max(self._width, 1) * 4)
         buffer(2, reserve=n * 16)  # per-vertex diffuse radiance (compute pass)
-        rho2 = np.asarray(mesh.areas_mm2) / np.pi
+        rho2 = np.asarray(mesh.areas_mm2)[rows] / np.pi  # the own disc is the full mesh's
         e = np.asarray(t.edges_mm)
-        self_data = np.concatenate([t.irradiance, rho2[:, None]], axis=1).astype(np.float32)
+        self_data = np.concatenate([np.asarray(t.irradiance)[rows], rho2[:, None]], axis=1).astype(np.float32)
         buffer(3, self_data)
         buffer(4, (np.searchsorted(e, np.sqrt(rho2), side="right") - 1).astype(np.int32))
         buffer(5, reserve=2 * (j0 + 1) * 16)
         vis = np.ones((n, n_lights), np.float32)
         if self.lighting.lights:
-            vis[:] = t.visibility
+            vis[:] = np.asarray(t.visibility)[rows]
         buffer(6, vis)
+        if on_cpu:
+            self._cpu_E = np.asarray(t.irradiance, dtype=np.float64)[rows]
+            self._cpu_rho2 = rho2
+            self._cpu_k = np.minimum(np.searchsorted(e, np.sqrt(rho2), side="right") - 1, j0)
 
-        attrs = np.concatenate([mesh.positions_mm, mesh.normals], axis=1).astype(np.float32)
+        attrs = np.concatenate([drawn.positions_mm, drawn.normals], axis=1).astype(np.float32)
         self.vbo = self._keep(ctx.buffer(attrs.tobytes()))
-        self.ibo = self._keep(ctx.buffer(np.asarray(mesh.faces, dtype=np.uint32).tobytes()))
+        self.ibo = self._keep(ctx.buffer(np.asarray(drawn.faces, dtype=np.uint32).tobytes()))
         self.vao = self._keep(
             ctx.vertex_array(
                 self.prog, [(self.vbo, "3f 3f", "in_pos", "in_normal")], index_buffer=self.ibo, index_element_size=4
@@ -565,22 +606,46 @@ class Renderer:
         low[j0 + 1 : 2 * j0 + 1, :3] = vs[:, :j0].T
         low[j0 + 1 : 2 * j0 + 1, 3] = e2[:j0]
         self.buffers[5].write(low.astype(np.float32).tobytes())
+        if self.dot_product == "cpu":
+            self._cpu_dot(vv[:, j0:].astype(np.float32), low)
         self._values = v
         self._direct = False
+        self._dot_stale = True
+
+    def _cpu_dot(self, coef: np.ndarray, low: np.ndarray) -> None:
+        """The compute pass's arithmetic in numpy: stored cells dotted with
+        ``coef`` (3, n_stored) plus the own disc in closed form from ``low``;
+        the result is uploaded as the per-vertex radiance."""
+        n = self._drawn.n_vertices
+        rad = np.zeros((n, 4), np.float32)
+        if coef.shape[1]:
+            # einsum's own single-threaded loop, not BLAS: next to llvmpipe's threads on few cores,
+            # OpenBLAS's threaded sgemv measured 30x slower (8 ms per call against 0.25 ms alone)
+            rad[:, :3] = np.einsum("cnj,cj->nc", self._cpu_cells, coef)
+        j0, k = self._j0, self._cpu_k
+        if j0 > 0:
+            g = low[k, :3]
+            below = k < j0
+            kk = np.where(below, k, 0)
+            g = g + below[:, None] * low[j0 + 1 + kk, :3] * (self._cpu_rho2 - low[j0 + 1 + kk, 3])[:, None]
+            rad[:, :3] += (self._cpu_E * g).astype(np.float32)
+        np.maximum(rad, 0.0, out=rad)
+        self.buffers[2].write(rad.tobytes())
+        self._cpu_radiance = rad
 
     def set_vertex_radiance(self, radiance, *, eta: float, roughness: float | None = None) -> None:
         """Draw a given diffuse radiance per vertex (before the exit Fresnel term),
         (n_vertices, 3), W sr^-1 mm^-2, instead of the transports' dot product:
         e.g. :func:`~layerlux.render.transport.exitance_exact` / pi, the
-        brute-force exact-profile reference (``dot_product="compute"`` only)."""
-        if self.dot_prog is None:
-            raise ValueError("set_vertex_radiance needs dot_product='compute'")
+        brute-force exact-profile reference (not with ``dot_product="vertex"``)."""
+        if self.dot_product == "vertex":
+            raise ValueError("set_vertex_radiance needs dot_product 'compute' or 'cpu'")
         L = np.asarray(radiance, dtype=np.float64)
         if L.shape != (self.mesh.n_vertices, 3) or not np.all(np.isfinite(L)):
             raise ValueError(f"radiance must be a finite ({self.mesh.n_vertices}, 3) array, got shape {L.shape}")
         self.set_cell_values(np.zeros((3, self._n_cells)), eta=eta, roughness=roughness)
-        data = np.zeros((self.mesh.n_vertices, 4), np.float32)
-        data[:, :3] = L
+        data = np.zeros((self._drawn.n_vertices, 4), np.float32)
+        data[:, :3] = L[self._rows]
         self.buffers[2].write(data.tobytes())
         self._direct = True
 
@@ -593,15 +658,16 @@ class Renderer:
             raise ValueError("no material set: call set_material or set_cell_values first")
         for slot, buf in self.buffers.items():
             buf.bind_to_storage_buffer(slot)
-        if self.dot_prog is not None and not self._direct:
-            self.dot_prog.run((self.mesh.n_vertices + 63) // 64)
+        if self.dot_prog is not None and not self._direct and self._dot_stale:
+            self.dot_prog.run((self._drawn.n_vertices + 63) // 64)
             self.ctx.memory_barrier(moderngl.SHADER_STORAGE_BARRIER_BIT)
+            self._dot_stale = False
         w, h = self.size
         self.fbo.use()
         self.ctx.viewport = (0, 0, w, h)
         self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
-        if self.mesh.closed:
+        if self._drawn.closed:
             self.ctx.enable(moderngl.CULL_FACE)  # a watertight surface never shows its back faces
         else:
             self.ctx.disable(moderngl.CULL_FACE)
@@ -624,11 +690,13 @@ class Renderer:
         return np.ascontiguousarray(data[::-1])
 
     def vertex_radiance(self) -> np.ndarray:
-        """The diffuse radiance of every vertex before the exit Fresnel term,
-        (n_vertices, 3), W sr^-1 mm^-2, as the compute pass made it for the
-        last frame (``dot_product="compute"`` only)."""
-        if self.dot_prog is None:
-            raise ValueError("vertex_radiance needs dot_product='compute'")
+        """The diffuse radiance of every drawn vertex before the exit Fresnel
+        term, (n, 3), W sr^-1 mm^-2, as the compute pass made it for the last
+        frame (not with ``dot_product="vertex"``): the mesh's vertices, or
+        with a display mesh its vertices (``display.vertex_index`` of the
+        mesh's)."""
+        if self.dot_product == "vertex":
+            raise ValueError("vertex_radiance needs dot_product 'compute' or 'cpu'")
         return np.frombuffer(self.buffers[2].read(), dtype=np.float32).reshape(-1, 4)[:, :3].copy()
 
     def render(self) -> np.ndarray:
@@ -649,6 +717,12 @@ class Renderer:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def is_software_renderer(ctx) -> bool:
+    """The context renders on the CPU (Mesa llvmpipe or softpipe, SwiftShader)."""
+    name = str(ctx.info.get("GL_RENDERER", "")).lower()
+    return any(x in name for x in ("llvmpipe", "softpipe", "swiftshader", "software rasterizer"))
 
 
 def _size(size) -> tuple[int, int]:

@@ -45,6 +45,13 @@ def test_png_and_exr_of_the_right_size(tmp_path):
     out = run("render", str(BUNNY), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
               "--cache", str(cache), "--light", "dir:0,-1,-1:2", *FAST)  # fmt: skip
     assert "loaded from the cache" in out.stdout
+    # a display mesh: fewer triangles drawn over the same transports (from the cache)
+    out = run("render", str(BUNNY), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
+              "--cache", str(cache), "--light", "dir:0,-1,-1:2", "--display-faces", "300", *FAST)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "loaded from the cache" in out.stdout and "display: " in out.stdout
+    drawn = int(out.stdout.split("display: ")[1].split()[0])
+    assert 0 < drawn <= 300 and read_exr(exr)[..., 3].max() == 1.0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["b.exr", "b.png", "cache"]  # no temp files
 
 
@@ -58,6 +65,8 @@ def test_png_and_exr_of_the_right_size(tmp_path):
         (["render", str(BUNNY), "--material", str(SAMPLE), "--out", "x.png", "--light", "sun:1,2,3"], "--light"),
         (["render", str(BUNNY), "--material", str(SAMPLE), "--out", "x.png", "--camera-origin", "0", "0", "9"],
          "together"),
+        (["render", str(BUNNY), "--material", str(SAMPLE), "--out", "x.png", "--display-faces", "many"],
+         "--display-faces"),
     ],
 )
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, word):

@@ -66,7 +66,7 @@ def _render(scene, ctx, stack=STACK, **kw):
     mesh, basis, transport, camera = scene
     with Renderer(mesh, transport, LIGHTS, size=SIZE, camera=camera, ctx=ctx, **kw) as r:
         r.set_material(stack, basis, roughness=0.3)
-        return r.render(), r.vertex_radiance() if r.dot_product == "compute" else None
+        return r.render(), r.vertex_radiance() if r.dot_product != "vertex" else None
 
 
 def _compare(image, name, tmp_path):
@@ -102,10 +102,16 @@ def test_compute_and_vertex_paths_agree_and_match_numpy(scene, ctx):
     mesh, basis, transport, _ = scene
     a, rad = _render(scene, ctx, dot_product="compute", precision="float32")
     b, _ = _render(scene, ctx, dot_product="vertex", precision="float32")
+    c, rad_cpu = _render(scene, ctx, dot_product="cpu")
     assert np.allclose(a, b, rtol=1e-5, atol=1e-7 * a.max())
+    # the CPU path sums the same float32 products in another order (and is closer to the
+    # float64 sum); per vertex they differ by ~1e-7 relative, per pixel by up to ~4e-5
+    # where a dim pixel interpolates a few such vertices: bound 1e-4
+    assert np.allclose(c, a, rtol=1e-4, atol=1e-6 * a[..., :3].max())
     # the per-vertex radiance is (1/pi) sum_j v_j T_j (numpy, float64)
     want = transport.exitance(cell_values_of(STACK, basis)) / np.pi
     assert np.allclose(rad, want, rtol=1e-5, atol=1e-6 * want.max())
+    assert np.allclose(rad_cpu, want, rtol=1e-5, atol=1e-6 * want.max())
     # float16 storage: scaled per cell, so ~1e-4 relative
     h, rad16 = _render(scene, ctx, precision="float16")
     assert np.max(np.abs(rad16 - want)) < 3e-4 * want.max()
@@ -153,3 +159,63 @@ def test_bad_arguments(scene, ctx):
             r.set_cell_values(np.zeros((3, 64)), eta=1.5, roughness=5.0)
     with pytest.raises(ValueError, match="fov"):
         Camera([0, 0, 1], [0, 0, 0], [0, 1, 0], 200.0)
+
+
+def test_default_dot_product_is_the_cpu_on_llvmpipe(scene, ctx):
+    mesh, basis, transport, camera = scene
+    with Renderer(mesh, transport, LIGHTS, size=SIZE, camera=camera, ctx=ctx) as r:
+        software = "llvmpipe" in ctx.info["GL_RENDERER"].lower()
+        assert r.dot_product == ("cpu" if software else "compute")
+
+
+@pytest.mark.parametrize("dot", ["compute", "cpu"])
+def test_camera_only_redraw_reuses_the_radiance_and_is_right(scene, ctx, dot):
+    # after set_camera alone the dot product is skipped; the frame must still be the
+    # one a fresh renderer draws for that camera, and a later material edit must show
+    mesh, basis, transport, camera = scene
+    other = Camera([60.0, 10.0, 60.0], [15.0, 14.0, 12.0], [0.0, 1.0, 0.0], 30.0)
+    with Renderer(mesh, transport, LIGHTS, size=SIZE, camera=camera, ctx=ctx, dot_product=dot) as r:
+        r.set_material(STACK, basis)
+        first = r.render()
+        r.set_camera(other)
+        moved = r.render()
+        r.set_material(LayerStack.preset("skin1"), basis)
+        edited = r.render()
+    with Renderer(mesh, transport, LIGHTS, size=SIZE, camera=other, ctx=ctx, dot_product=dot) as r:
+        r.set_material(STACK, basis)
+        fresh = r.render()
+    assert np.array_equal(moved, fresh)
+    assert not np.array_equal(first, moved)
+    assert np.max(np.abs(edited - moved)) > 0.05 * moved[..., :3].max()
+
+
+def test_display_mesh_keeps_the_vertex_radiance_and_approximates_the_image(scene, ctx):
+    from layerlux.render import display_mesh
+
+    mesh, basis, transport, camera = scene
+    disp = display_mesh(mesh, mesh.n_faces // 4)
+    assert disp.n_faces <= mesh.n_faces // 4 and disp.source_vertices == mesh.n_vertices
+    # every display vertex is a mesh vertex, exactly (the decimation keeps end points)
+    assert np.array_equal(disp.mesh.positions_mm, mesh.positions_mm[disp.vertex_index])
+    assert disp.mesh.closed == mesh.closed
+    full, rad = _render(scene, ctx, precision="float32", dot_product="compute")
+    small, rad_d = _render(scene, ctx, precision="float32", dot_product="compute", display=disp)
+    # the radiance at the kept vertices is the full mesh's (the same float32 sums)
+    assert np.allclose(rad_d, rad[disp.vertex_index], rtol=1e-6, atol=1e-9 * rad.max())
+
+    def image_error(img):
+        both = (full[..., 3] > 0) & (img[..., 3] > 0)
+        d = img[both, :3] - full[both, :3]
+        return np.sqrt(np.mean(d**2)) / np.sqrt(np.mean(full[both, :3] ** 2))
+
+    # the picture converges to the full mesh's as the budget grows, and is it at the full budget
+    half, _ = _render(scene, ctx, precision="float32", dot_product="compute", display=display_mesh(mesh, mesh.n_faces // 2))
+    whole, _ = _render(scene, ctx, precision="float32", dot_product="compute", display=display_mesh(mesh, mesh.n_faces))
+    e4, e2 = image_error(small), image_error(half)
+    print(f"display mesh image RMSE: 1/4 of the triangles {e4:.4f}, 1/2 {e2:.4f}")
+    assert e2 < e4 and np.array_equal(whole, full)
+    # and stays moderate on this coarse test mesh at 80x60 (measured 0.080): a regression guard
+    assert e2 < 0.12
+    with pytest.raises(ValueError, match="display mesh"):
+        other = display_mesh(load_mesh(REPO / "sample_data" / "bunny.ply", size_mm=30, edge_mm=2.0), 500)
+        Renderer(mesh, transport, LIGHTS, size=SIZE, camera=camera, ctx=ctx, display=other)

@@ -138,3 +138,23 @@ def test_the_sample_bunny_loads():
     m = load_mesh(REPO / "sample_data" / "bunny.ply", size_mm=156)
     assert m.n_vertices == 28088 and m.closed
     assert m.surface_area_mm2 == pytest.approx(57713, rel=1e-3)
+
+
+def test_display_mesh_is_a_subset_decimation():
+    from layerlux.render import default_display_faces, display_mesh
+
+    m = icosphere(4, 10.0)  # 2562 vertices, 5120 triangles
+    d = display_mesh(m, 1000)
+    assert d.n_faces <= 1000 and d.source_vertices == m.n_vertices and d.mesh.closed
+    # every display vertex is a mesh vertex, with that vertex's normal
+    assert np.array_equal(d.mesh.positions_mm, m.positions_mm[d.vertex_index])
+    assert np.array_equal(d.mesh.normals, m.normals[d.vertex_index])
+    # the coarse surface still bounds about the same sphere: area within 3% of the fine one's
+    # (a 1000-triangle sphere inscribed in a 10 mm one has ~0.8% less area)
+    assert abs(d.mesh.surface_area_mm2 / m.surface_area_mm2 - 1) < 0.03
+    whole = display_mesh(m, m.n_faces)
+    assert whole.mesh is m and np.array_equal(whole.vertex_index, np.arange(m.n_vertices))
+    assert default_display_faces((800, 600)) == 48_000
+    for bad in (0, 3, 2.5, True, "10"):
+        with pytest.raises(ValueError, match="max_faces"):
+            display_mesh(m, bad)

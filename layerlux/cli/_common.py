@@ -74,9 +74,17 @@ def check_positive(value, option: str) -> None:
         raise ValueError(f"{option} must be a positive number, got {value}")
 
 
-def add_scene_args(p, *, exposure_help: str) -> None:
+def add_scene_args(p, *, exposure_help: str, display_default: str = "full") -> None:
     """The options ``render`` and ``edit`` share: basis, lights, view, mesh scale,
     surface and transport storage (validated by :func:`check_scene_options`)."""
+    p.add_argument(
+        "--display-faces",
+        default=display_default,
+        metavar="full|auto|N",
+        help=f"triangles drawn (default {display_default}): 'full' draws the whole mesh; 'auto' or a count "
+        "draws a decimation onto a subset of its vertices (their radiance unchanged, interpolated over "
+        "larger triangles): 'auto' is one triangle per 10 pixels of the frame",
+    )
     p.add_argument("--basis", type=int, default=64, metavar="N", help="profile basis functions (default 64)")
     p.add_argument("--basis-kind", choices=("box", "haar"), default="box", help="profile basis (default box)")
     p.add_argument("--r-max", type=float, metavar="MM", help="basis radius (default: 99.9%% of the energy, at most the object's diameter)")
@@ -108,6 +116,24 @@ def add_scene_args(p, *, exposure_help: str) -> None:
     p.add_argument("--no-shadows", action="store_true", help="skip the shadow maps")
     p.add_argument("--cache", metavar="PATH", help="transport cache: a directory or an .npz file (default: the user cache)")
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the transport cache")
+
+
+def display_budget(args, size) -> int | None:
+    """The --display-faces option as a triangle count for ``size`` (w, h), or None for the full mesh."""
+    value = str(args.display_faces).strip().lower()
+    if value == "full":
+        return None
+    if value == "auto":
+        from layerlux.render import default_display_faces
+
+        return default_display_faces(size)
+    try:
+        n = int(value)
+    except ValueError:
+        raise ValueError(f"--display-faces must be 'full', 'auto' or a triangle count, got {args.display_faces!r}") from None
+    if n < 4:
+        raise ValueError(f"--display-faces must be at least 4 triangles, got {n}")
+    return n
 
 
 def check_scene_options(args) -> float | None:

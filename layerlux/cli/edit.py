@@ -15,7 +15,7 @@ import time
 
 from layerlux.profiles import preset_names
 
-from ._common import add_scene_args, check_output_path, check_scene_options, parse_size
+from ._common import add_scene_args, check_output_path, check_scene_options, display_budget, parse_size
 
 
 def register(sub) -> None:
@@ -36,7 +36,9 @@ def register(sub) -> None:
     p.add_argument("--script", metavar="edits.json", help="apply these edits and outputs, then exit")
     p.add_argument("--log", metavar="log.json", help="with --script: write a record of each step (timings, frames)")
     p.add_argument("--size", default="800x600", metavar="WxH", help="render size in pixels (default 800x600)")
-    add_scene_args(p, exposure_help="display and PNG exposure (default: automatic from the first frame)")
+    add_scene_args(
+        p, exposure_help="display and PNG exposure (default: automatic from the first frame)", display_default="auto"
+    )
     p.add_argument("--no-vsync", action="store_true", help="do not wait for the display between frames (always off with --script)")
     p.set_defaults(func=run)
 
@@ -51,6 +53,7 @@ def run(args) -> int:
     # -- validate everything before any work ------------------------------------------------
     size = parse_size(args.size, minimum=16)
     remesh_edge = check_scene_options(args)
+    budget = display_budget(args, size)
     if args.cache and args.no_cache:
         raise ValueError("give --cache or --no-cache, not both")
     if args.material and args.preset:
@@ -100,7 +103,7 @@ def run(args) -> int:
     cache = None if args.no_cache else (args.cache or default_cache_dir())
     with EditorApp(
         mesh, state, size=size, fov_deg=args.fov, precision=args.precision, cache=cache,
-        shadows=not args.no_shadows, vsync=not (args.no_vsync or steps is not None),
+        shadows=not args.no_shadows, vsync=not (args.no_vsync or steps is not None), display_faces=budget,
     ) as app:  # fmt: skip
         if steps is None:
             app.run()

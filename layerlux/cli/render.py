@@ -16,7 +16,16 @@ import numpy as np
 from layerlux.profiles import preset_names
 from layerlux.profiles.wavelet import choose_r_max, make_basis
 
-from ._common import Progress, add_scene_args, atomic_path, check_output_path, check_scene_options, load_material, parse_size
+from ._common import (
+    Progress,
+    add_scene_args,
+    atomic_path,
+    check_output_path,
+    check_scene_options,
+    display_budget,
+    load_material,
+    parse_size,
+)
 
 
 def register(sub) -> None:
@@ -49,6 +58,7 @@ def run(args) -> int:
         Renderer,
         choose_edge_length,
         create_context,
+        display_mesh,
         default_cache_dir,
         load_environment,
         load_mesh,
@@ -65,6 +75,7 @@ def run(args) -> int:
     out = check_output_path(args.out, (".png", ".exr"), "--out")
     size = parse_size(args.size, minimum=1)
     remesh_edge = check_scene_options(args)
+    budget = display_budget(args, size)
     if (args.camera_origin is None) != (args.camera_target is None):
         raise ValueError("give --camera-origin and --camera-target together")
     lights = [parse_light(s) for s in args.light]
@@ -142,7 +153,13 @@ def run(args) -> int:
                 "off": "computed (no cache)"}[status]  # fmt: skip
         print(f"transport: {what} in {time.perf_counter() - t1:.2f} s "
               f"({transport.nbytes / 2**20:.1f} MiB, first pair cell {transport.first_pair_cell})")  # fmt: skip
-        with Renderer(mesh, transport, lighting, size=size, camera=camera, precision=args.precision, ctx=ctx) as r:
+        display = None
+        if budget is not None:
+            display = display_mesh(mesh, budget)
+            print(f"display: {display.n_faces} of {mesh.n_faces} triangles drawn ({display.n_vertices} vertices)")
+        with Renderer(
+            mesh, transport, lighting, size=size, camera=camera, precision=args.precision, display=display, ctx=ctx
+        ) as r:
             t2 = time.perf_counter()
             r.set_material(stack, basis, roughness=args.roughness)
             image = r.render()

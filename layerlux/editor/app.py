@@ -147,6 +147,11 @@ class EditorApp:
     vsync : bool
         Wait for the display's refresh between frames (off for scripts and benchmarks).
     title : str
+    display_faces : int or None
+        Draw a decimation of the mesh onto a subset of its vertices with at
+        most this many triangles (:func:`layerlux.render.display_mesh`; the
+        transports stay the full mesh's), or the whole mesh (None, the
+        default here; ``layerlux edit`` passes one triangle per 10 pixels).
     """
 
     def __init__(
@@ -161,6 +166,7 @@ class EditorApp:
         shadows: bool = True,
         vsync: bool = True,
         title: str = "layerlux edit",
+        display_faces: int | None = None,
     ):
         import moderngl
 
@@ -173,6 +179,11 @@ class EditorApp:
         self.precision = precision
         self.cache = cache
         self.shadows = bool(shadows)
+        self.display = None
+        if display_faces is not None and int(display_faces) < mesh.n_faces:
+            from layerlux.render import display_mesh
+
+            self.display = display_mesh(mesh, int(display_faces))
         w, h = self.size
         self._target, self._distance = st.Orbit.framing(mesh, w / h, fov_deg=self.fov_deg)
         state = state if state is not None else st.EditorState()
@@ -339,7 +350,7 @@ class EditorApp:
         w, h = self.size
         new = Renderer(
             self.mesh, job.transport, job.lighting, size=self.size, camera=self.camera(),
-            precision=self.precision, ctx=self.ctx,
+            precision=self.precision, display=self.display, ctx=self.ctx,
         )  # fmt: skip
         if self.renderer is not None:
             self.renderer.release()
@@ -700,6 +711,8 @@ class _PanelState:
         app, imgui = self.app, self.app._imgui
         t = app.timings
         imgui.text(f"{app.fps:5.1f} fps   draw {t['draw_ms']:.1f} ms   {app.mesh.n_vertices} vertices")
+        if app.display is not None:
+            imgui.text_disabled(f"  drawn: {app.display.n_faces} of {app.mesh.n_faces} triangles")
         imgui.text(f"last edit {t['edit_ms']:.2f} ms, edit to frame {app.edit_to_frame_ms:.1f} ms")
         imgui.text_disabled(
             f"  profile {t['profile_ms']:.2f} + projection {t['projection_ms']:.2f} + upload {t['upload_ms']:.2f} ms"
