@@ -482,8 +482,10 @@ class Renderer:
             data = cells
         self._scale = scale
         self.buffers = {}
-        if on_cpu:  # channel-major float32 copy: three contiguous (n, n_stored) @ (n_stored,) products
-            self._cpu_cells = np.ascontiguousarray(np.transpose(cells, (1, 0, 2)))
+        if on_cpu:
+            # channel-major float32 copy of all cells, the own-disc ones included (the transports hold
+            # them; the GPU paths sum those in closed form only to save storage): one product per edit
+            self._cpu_cells = np.ascontiguousarray(np.transpose(np.asarray(t.cells[rows], np.float32), (2, 0, 1)))
             data = np.zeros(4, np.uint32)  # the shader does not read the stored cells
 
         def buffer(slot, array=None, reserve=None):
@@ -508,10 +510,6 @@ class Renderer:
         if self.lighting.lights:
             vis[:] = np.asarray(t.visibility)[rows]
         buffer(6, vis)
-        if on_cpu:
-            self._cpu_E = np.asarray(t.irradiance, dtype=np.float64)[rows]
-            self._cpu_rho2 = rho2
-            self._cpu_k = np.minimum(np.searchsorted(e, np.sqrt(rho2), side="right") - 1, j0)
 
         attrs = np.concatenate([drawn.positions_mm, drawn.normals], axis=1).astype(np.float32)
         self.vbo = self._keep(ctx.buffer(attrs.tobytes()))
@@ -607,31 +605,21 @@ class Renderer:
         low[j0 + 1 : 2 * j0 + 1, 3] = e2[:j0]
         self.buffers[5].write(low.astype(np.float32).tobytes())
         if self.dot_product == "cpu":
-            self._cpu_dot(vv[:, j0:].astype(np.float32), low)
+            self._cpu_dot(vv.astype(np.float32))
         self._values = v
         self._direct = False
         self._dot_stale = True
 
-    def _cpu_dot(self, coef: np.ndarray, low: np.ndarray) -> None:
-        """The compute pass's arithmetic in numpy: stored cells dotted with
-        ``coef`` (3, n_stored) plus the own disc in closed form from ``low``;
-        the result is uploaded as the per-vertex radiance."""
-        n = self._drawn.n_vertices
-        rad = np.zeros((n, 4), np.float32)
-        if coef.shape[1]:
-            # einsum's own single-threaded loop, not BLAS: next to llvmpipe's threads on few cores,
-            # OpenBLAS's threaded sgemv measured 30x slower (8 ms per call against 0.25 ms alone)
-            rad[:, :3] = np.einsum("cnj,cj->nc", self._cpu_cells, coef)
-        j0, k = self._j0, self._cpu_k
-        if j0 > 0:
-            g = low[k, :3]
-            below = k < j0
-            kk = np.where(below, k, 0)
-            g = g + below[:, None] * low[j0 + 1 + kk, :3] * (self._cpu_rho2 - low[j0 + 1 + kk, 3])[:, None]
-            rad[:, :3] += (self._cpu_E * g).astype(np.float32)
+    def _cpu_dot(self, coef: np.ndarray) -> None:
+        """The dot product in numpy: every cell's transport times ``coef``
+        (3, n_cells), the 1/pi and the entry rescaling included; the result
+        is uploaded as the per-vertex radiance."""
+        rad = np.zeros((self._drawn.n_vertices, 4), np.float32)
+        # einsum's own single-threaded loop, not BLAS: next to llvmpipe's threads on few cores,
+        # OpenBLAS's threaded sgemv measured 30x slower (8 ms per call against 0.25 ms alone)
+        rad[:, :3] = np.einsum("cnj,cj->nc", self._cpu_cells, coef)
         np.maximum(rad, 0.0, out=rad)
         self.buffers[2].write(rad.tobytes())
-        self._cpu_radiance = rad
 
     def set_vertex_radiance(self, radiance, *, eta: float, roughness: float | None = None) -> None:
         """Draw a given diffuse radiance per vertex (before the exit Fresnel term),
