@@ -61,13 +61,12 @@ import os
 import tempfile
 import time
 import warnings
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from layerlux.profiles.layer import Layer, LayerStack, _default_file_mode, write_text_atomic
+from layerlux.profiles.layer import Layer, LayerStack, atomic_path, write_text_atomic
 
 __all__ = ["run_demo", "DEFAULTS", "QUICK", "EDITS", "FIT_OPTIONS", "fit_template", "edited_materials"]
 
@@ -115,20 +114,6 @@ Progress = Callable[[str, float, float], None]
 
 
 # -- files -------------------------------------------------------------------------------------
-@contextmanager
-def _atomic(path: Path):
-    """A temporary path beside ``path``, renamed onto it when the block succeeds."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    os.chmod(tmp, _default_file_mode())
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def _inputs(sample_dir) -> dict[str, Path]:
     """The demo's input files, checked to exist (one-line ValueError otherwise)."""
     d = Path(sample_dir)
@@ -467,7 +452,7 @@ def run_demo(
         files["profile"] = out / "profile.json"
         prof.to_json(files["profile"])
         files["profile_plot"] = out / "profile.png"
-        with _atomic(files["profile_plot"]) as tmp:
+        with atomic_path(files["profile_plot"]) as tmp:
             plot_profile(tmp, prof, title=capture.name, image=m.image, valid=m.valid, plane=m.plane)
     _collect(caught, notes, "acquire")
     clock.done(f"{prof.n_bins} bins out to {prof.r_hi_mm[-1]:.3g} mm, {'absolute' if prof.absolute else 'relative'}; "
@@ -488,7 +473,7 @@ def run_demo(
     files["material"] = out / "material_fit.json"
     res.to_json(files["material"])
     files["fit_plot"] = out / "fit.png"
-    with _atomic(files["fit_plot"]) as tmp:
+    with atomic_path(files["fit_plot"]) as tmp:
         _plot_fit(tmp, res, rows)
     n2 = sum(r["within_2sigma"] for r in rows)
     status = "converged" if res.success else f"NOT converged ({res.message.split('; ')[0]})"
@@ -505,7 +490,7 @@ def run_demo(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         files["layered_plot"] = out / "layered_profile.png"
-        with _atomic(files["layered_plot"]) as tmp:
+        with atomic_path(files["layered_plot"]) as tmp:
             _plot_layered(tmp, prof, fitted, truth)
         totals = {"fitted": profiles.total_reflectance(fitted), "truth": profiles.total_reflectance(truth)}
         totals.update({k: profiles.total_reflectance(s) for k, s in edits.items()})
@@ -581,12 +566,12 @@ def run_demo(
         rgb, _ = tonemap(img, exposure=exposure)
         pictures[key] = rgb
         files[f"render_{key}"] = out / f"render_{key}.png"
-        with _atomic(files[f"render_{key}"]) as tmp:
+        with atomic_path(files[f"render_{key}"]) as tmp:
             write_png(tmp, rgb)
     titles = {"fitted": "fitted material", "truth": "ground truth"}
     titles.update({stem: title for stem, title, _ in EDITS})
     files["renders"] = out / "renders.png"
-    with _atomic(files["renders"]) as tmp:
+    with atomic_path(files["renders"]) as tmp:
         _plot_renders(tmp, pictures, titles)
     clock.done(f"wrote {', '.join(f'render_{k}.png' for k in materials)}, renders.png (exposure {exposure:.3g})")
 

@@ -63,7 +63,7 @@ import numpy as np
 from layerlux.profiles.fresnel import diffuse_reflectance_exact
 
 from . import _gl
-from .lighting import DirectionalLight, EnvironmentMap, Lighting, PointLight
+from .lighting import DirectionalLight, EnvironmentMap, Lighting
 from .mesh import Mesh
 from .transport import Transport
 

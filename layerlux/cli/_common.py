@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import math
-import os
 import sys
-import tempfile
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 from layerlux.profiles import LayerStack, preset_names
-from layerlux.profiles.layer import _default_file_mode
+from layerlux.profiles.layer import atomic_path  # noqa: F401  (the commands import it from here)
 
 
 def add_material_args(p) -> None:
@@ -40,21 +37,6 @@ def check_output_path(path: str | None, suffixes: tuple[str, ...], option: str) 
     if p.exists() and p.is_dir():
         raise ValueError(f"{option} {path!r} is a directory")
     return p
-
-
-@contextmanager
-def atomic_path(path: Path):
-    """Yield a temporary path beside ``path``; rename it into place on success."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    os.chmod(tmp, _default_file_mode())  # mkstemp makes 0600; outputs are ordinary files
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def parse_size(text: str, *, minimum: int = 1) -> tuple[int, int]:
