@@ -338,7 +338,10 @@ def _nan_to_none(v):
 
 
 def _ro(a, dtype=float) -> np.ndarray:
-    arr = np.array(a, dtype=dtype)
+    # C order always: a profile measured in memory and the same profile read back from its JSON
+    # must be the same arrays, or sums over them round differently and a multi-modal fit can
+    # land in another minimum (seen on the coated sample: Fortran-ordered arrays from the binning)
+    arr = np.array(a, dtype=dtype, order="C")
     arr.setflags(write=False)
     return arr
 

@@ -117,6 +117,9 @@ def test_profile_json_round_trip(tmp_path, diffusion_app):
     prof.to_json(tmp_path / "p.json")
     back = RadialProfile.from_json(tmp_path / "p.json")
     assert np.array_equal(back.value, prof.value) and np.array_equal(back.r_lo_mm, prof.r_lo_mm)
+    # the same memory layout too, so that a fit of either does the same arithmetic
+    for name in ("value", "stderr", "r_mm", "beam"):
+        assert getattr(prof, name).flags.c_contiguous and getattr(back, name).flags.c_contiguous, name
     assert back.quantity == "pi_radiance_over_incident_power"
     d = json.loads((tmp_path / "p.json").read_text())
     assert d["format"] == "layerlux.profile/1"
