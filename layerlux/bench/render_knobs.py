@@ -318,7 +318,7 @@ def storage(run) -> Section:
         ("float32", "vertex", "closed-form own-disc cells", sc.transport),
     ]
     if _supports_cpu_dot(Renderer, mesh, sc, ctx):
-        variants.append(("float32", "cpu", "closed-form own-disc cells", sc.transport))
+        variants.append(("float32", "cpu", "all cells (in CPU memory)", sc.transport))
         notes.append(
             "This renderer also offers the dot product in numpy on the CPU (dot_product='cpu'), which computes "
             "in float32 whatever the storage precision; its 'auto' default picks it on a software rasteriser "
@@ -344,7 +344,8 @@ def storage(run) -> Section:
             img = rd.render()
             L = rd.vertex_radiance() if dot != "vertex" else None
             j0 = int(min(max(transport.first_pair_cell, 0), transport.n_cells))
-            stored = transport.n_cells - j0
+            # the numpy path keeps every cell (own disc included) in float32 in CPU memory
+            stored = transport.n_cells if dot == "cpu" else transport.n_cells - j0
         d = (img[..., :3] - img_ref[..., :3])[cover]
         rms_img = float(np.sqrt(np.mean(d**2)) / np.sqrt(np.mean(img_ref[..., :3][cover] ** 2)))
         if L is not None:
