@@ -448,7 +448,9 @@ def transport_cells(mesh: Mesh, irradiance, edges_mm, *, ctx=None, progress=None
     edges_mm : (n_cells + 1,) float, mm
     ctx : moderngl.Context, optional
     progress : callable(done, total), optional
-        Called after each dispatch with the vertices done so far.
+        Called as the work goes with the vertices done so far (``total`` =
+        the vertex count); within a dispatch ``done`` grows in proportion to
+        the candidate pairs visited, so it is fractional there.
     return_first_pair_cell : bool
         Also return the first cell any other vertex's disc reaches (see
         :attr:`Transport.first_pair_cell`).
@@ -511,10 +513,14 @@ def transport_cells(mesh: Mesh, irradiance, edges_mm, *, ctx=None, progress=None
                 prog["count"].value = count
                 # candidates in windows of _WINDOW per pass: llvmpipe ends any shader loop
                 # silently after ~2^16 iterations in all, so no invocation may loop longer
+                before = cand[lo - 1] if lo else 0.0
                 for w in range(0, int(cand_each[lo:hi].max()), _WINDOW):
                     prog["window_lo"].value = w
                     prog.run((count + _LOCAL_SIZE - 1) // _LOCAL_SIZE)
                     gl.memory_barrier()
+                    if progress and cand[-1] > 0:
+                        pairs = before + float(np.sum(np.minimum(cand_each[lo:hi], w + _WINDOW)))
+                        progress(min(n * pairs / cand[-1], float(hi)), n)
                     visited = np.frombuffer(buffers[7].read(size=count * 4), dtype=np.int32)
                     expect = np.clip(cand_each[lo:hi] - w, 0, _WINDOW)
                     if not np.array_equal(visited, expect):

@@ -32,27 +32,30 @@ def test_png_and_exr_of_the_right_size(tmp_path):
     out = run("render", str(BUNNY), "--material", str(SAMPLE), "--out", str(png), "--size", "64x48",
               "--cache", str(cache), *FAST)  # fmt: skip
     assert out.returncode == 0, out.stderr
-    assert "scaled to a largest extent of 20 mm" in out.stdout and "computed and cached" in out.stdout
+    assert "scaled to a largest extent of 20 mm" in out.stdout and "computed and cached" in out.stdout, out.stdout
     img = matplotlib.image.imread(png)
-    assert img.shape[:2] == (48, 64) and img[..., :3].max() > 0.5
+    assert img.shape[:2] == (48, 64) and img[..., :3].max() > 0.5, (img.shape, img[..., :3].max(), out.stdout)
     out = run("render", str(BUNNY), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
               "--cache", str(cache), "--light", "dir:0,-1,-1:2", *FAST)  # fmt: skip
     assert out.returncode == 0, out.stderr
     rad = read_exr(exr)
-    assert rad.shape == (48, 64, 4) and np.all(np.isfinite(rad)) and rad[..., 3].max() == 1.0
+    assert rad.shape == (48, 64, 4) and np.all(np.isfinite(rad)) and rad[..., 3].max() == 1.0, (rad.shape, out.stdout)
     # the same scene but another light: a new key, so not served from the cache
-    assert "computed and cached" in out.stdout
+    assert "computed and cached" in out.stdout, out.stdout
     out = run("render", str(BUNNY), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
               "--cache", str(cache), "--light", "dir:0,-1,-1:2", *FAST)  # fmt: skip
-    assert "loaded from the cache" in out.stdout
+    assert "loaded from the cache" in out.stdout, out.stdout + out.stderr
     # a display mesh: fewer triangles drawn over the same transports (from the cache)
     out = run("render", str(BUNNY), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
-              "--cache", str(cache), "--light", "dir:0,-1,-1:2", "--display-faces", "300", *FAST)  # fmt: skip
+              "--cache", str(cache), "--light", "dir:0,-1,-1:2", "--display-faces", "300", "--dot-product", "compute",
+              *FAST)  # fmt: skip
     assert out.returncode == 0, out.stderr
-    assert "loaded from the cache" in out.stdout and "display: " in out.stdout
+    assert "(dot product: compute)" in out.stdout and "display: " in out.stdout, out.stdout
+    assert "loaded from the cache" in out.stdout, out.stdout
     drawn = int(out.stdout.split("display: ")[1].split()[0])
-    assert 0 < drawn <= 300 and read_exr(exr)[..., 3].max() == 1.0
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.exr", "b.png", "cache"]  # no temp files
+    assert 0 < drawn <= 300 and read_exr(exr)[..., 3].max() == 1.0, out.stdout
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == ["b.exr", "b.png", "cache"], left  # no temp files
 
 
 @pytest.mark.parametrize(

@@ -158,3 +158,14 @@ def test_corrupted_cache_is_rejected_clearly(small, tmp_path, ctx, damage):
     with pytest.raises(CorruptCacheError, match="corrupted"):
         load_or_precompute(small, LIGHT, b.edges_mm, eta=1.5, cache=path, ctx=ctx)
     assert path.exists()  # left for the user to look at
+
+
+def test_transport_progress_is_monotone_and_ends_at_the_vertex_count():
+    from layerlux.render import load_mesh, transport_cells
+
+    mesh = load_mesh(REPO / "sample_data" / "bunny.ply", size_mm=30, edge_mm=2.0)
+    calls = []
+    transport_cells(mesh, np.ones((mesh.n_vertices, 3)), np.linspace(0.0, 8.0, 9), progress=lambda d, t: calls.append((d, t)))
+    done = [d for d, _ in calls]
+    assert calls and all(t == mesh.n_vertices for _, t in calls)
+    assert all(b >= a for a, b in zip(done, done[1:])) and done[-1] == mesh.n_vertices

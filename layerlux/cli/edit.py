@@ -104,6 +104,7 @@ def run(args) -> int:
     with EditorApp(
         mesh, state, size=size, fov_deg=args.fov, precision=args.precision, cache=cache,
         shadows=not args.no_shadows, vsync=not (args.no_vsync or steps is not None), display_faces=budget,
+        dot_product=args.dot_product,
     ) as app:  # fmt: skip
         if steps is None:
             app.run()

@@ -158,12 +158,13 @@ def run(args) -> int:
             display = display_mesh(mesh, budget)
             print(f"display: {display.n_faces} of {mesh.n_faces} triangles drawn ({display.n_vertices} vertices)")
         with Renderer(
-            mesh, transport, lighting, size=size, camera=camera, precision=args.precision, display=display, ctx=ctx
+            mesh, transport, lighting, size=size, camera=camera, precision=args.precision, display=display,
+            dot_product=args.dot_product, ctx=ctx,
         ) as r:
             t2 = time.perf_counter()
             r.set_material(stack, basis, roughness=args.roughness)
             image = r.render()
-            print(f"frame: {1e3 * (time.perf_counter() - t2):.1f} ms at {w}x{h}")
+            print(f"frame: {1e3 * (time.perf_counter() - t2):.1f} ms at {w}x{h} (dot product: {r.dot_product})")
     finally:
         ctx.release()
 

@@ -152,6 +152,8 @@ class EditorApp:
         most this many triangles (:func:`layerlux.render.display_mesh`; the
         transports stay the full mesh's), or the whole mesh (None, the
         default here; ``layerlux edit`` passes one triangle per 10 pixels).
+    dot_product : {"auto", "cpu", "compute", "vertex"}
+        Where the renderer's dot product runs (:class:`layerlux.render.Renderer`).
     """
 
     def __init__(
@@ -167,6 +169,7 @@ class EditorApp:
         vsync: bool = True,
         title: str = "layerlux edit",
         display_faces: int | None = None,
+        dot_product: str = "auto",
     ):
         import moderngl
 
@@ -179,6 +182,9 @@ class EditorApp:
         self.precision = precision
         self.cache = cache
         self.shadows = bool(shadows)
+        if dot_product not in ("auto", "cpu", "compute", "vertex"):
+            raise ValueError(f"dot_product must be 'auto', 'cpu', 'compute' or 'vertex', got {dot_product!r}")
+        self.dot_product = dot_product
         self.display = None
         if display_faces is not None and int(display_faces) < mesh.n_faces:
             from layerlux.render import display_mesh
@@ -350,7 +356,7 @@ class EditorApp:
         w, h = self.size
         new = Renderer(
             self.mesh, job.transport, job.lighting, size=self.size, camera=self.camera(),
-            precision=self.precision, display=self.display, ctx=self.ctx,
+            precision=self.precision, display=self.display, dot_product=self.dot_product, ctx=self.ctx,
         )  # fmt: skip
         if self.renderer is not None:
             self.renderer.release()
