@@ -49,8 +49,9 @@ The window of the fit's default (``r_min_mfp=1``) leaves the coat's own
 light, which emerges within a mean free path of the beam, out of the fit;
 the coat is then unconstrained and the optimiser can slide to a very thin,
 strongly scattering film whose total reflectance is twice the truth (which
-of the two minima it finds even changes with the memory layout of the
-profile's arrays).  The fitted parameters are biased all the same, and the
+of the two minima it found once depended on the memory layout of the
+profile's arrays; :class:`~layerlux.acquire.RadialProfile` now always
+stores C order).  The fitted parameters are biased all the same, and the
 summary says by how much.
 """
 

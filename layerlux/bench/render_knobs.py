@@ -270,6 +270,23 @@ def _supports_cpu_dot(Renderer, mesh, sc, ctx) -> bool:
     return True
 
 
+def _time_edits(rd, stack, edited, basis, reps: int):
+    """Median time of an edit -> finished frame, alternating ``stack`` and
+    ``edited`` so that every frame really recomputes; then the frame of
+    ``stack``.  Returns (median s, runs, image)."""
+    flip = [stack, edited]
+    state = [0]
+
+    def frame():
+        state[0] ^= 1
+        rd.set_material(flip[state[0]], basis)
+        rd.draw()
+
+    t, k, _ = measure(frame, repeat=reps, warmup=2)
+    rd.set_material(stack, basis)
+    return t, k, rd.render()
+
+
 def storage(run) -> Section:
     title = "float16 versus float32 transport storage, and the display mesh"
     ctx = run.gl()
@@ -331,17 +348,7 @@ def storage(run) -> Section:
     rows, pts = [], []
     for prec, dot, cells, transport in variants:
         with Renderer(mesh, transport, sc.lighting, size=size, precision=prec, dot_product=dot, ctx=ctx) as rd:
-            flip = [stack, edited]
-            state = [0]
-
-            def frame():
-                state[0] ^= 1
-                rd.set_material(flip[state[0]], basis)
-                rd.draw()
-
-            t, k, _ = measure(frame, repeat=reps, warmup=2)
-            rd.set_material(stack, basis)
-            img = rd.render()
+            t, k, img = _time_edits(rd, stack, edited, basis, reps)
             L = rd.vertex_radiance() if dot != "vertex" else None
             j0 = int(min(max(transport.first_pair_cell, 0), transport.n_cells))
             # the numpy path keeps every cell (own disc included) in float32 in CPU memory
@@ -421,17 +428,7 @@ def _display_meshes(run, sc, size, stack, edited, basis, reps):
     for frac in (1, 2, 4, 8, 16):
         disp = None if frac == 1 else display_mesh(mesh, mesh.n_faces // frac)
         with Renderer(mesh, sc.transport, sc.lighting, size=size, display=disp, ctx=ctx) as rd:
-            flip = [stack, edited]
-            state = [0]
-
-            def frame():
-                state[0] ^= 1
-                rd.set_material(flip[state[0]], basis)
-                rd.draw()
-
-            t, k, _ = measure(frame, repeat=reps, warmup=2)
-            rd.set_material(stack, basis)
-            img = rd.render()
+            t, k, img = _time_edits(rd, stack, edited, basis, reps)
         both = (img[..., 3] > 0) & (ref[..., 3] > 0)
         d = img[..., :3][both] - ref[..., :3][both]
         rmse = float(np.sqrt(np.mean(d**2)) / np.sqrt(np.mean(ref[..., :3][both] ** 2)))
