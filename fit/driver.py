@@ -204,6 +204,16 @@ def fit_profile(
             template = LayerStack((template,))
         else:
             raise ValueError(f"template must be a LayerStack, got {type(template).__name__}")
+    if source == "extended" and not template.layers[0].semi_infinite:
+        from layerlux.profiles.model import effective_layers
+
+        if not effective_layers(template)[0][0].semi_infinite:
+            warnings.warn(
+                "source='extended' applies to a half-space (or optically thick) top layer only; this template's "
+                f"top layer is {template.layers[0].thickness:g} mm thick, so the point source is used",
+                FitWarning,
+                stacklevel=2,
+            )
     if free is None or len(free) == 0:
         raise ValueError("the template has no free parameter: name at least one (e.g. free=['sigma_a', 'sigma_s_prime'])")
     free = list(free)

@@ -187,6 +187,18 @@ def test_layer_thickness_over_a_known_substrate():
     assert res.value("layers[0].thickness") == pytest.approx(0.4, rel=0.01)
 
 
+def test_extended_source_on_a_thin_top_layer_warns():
+    # the beam-integrated source exists for a half-space top layer only: asked for under a 0.4 mm
+    # coat, the fit says that it uses the point source, and the result is the point source's
+    truth = LayerStack((Layer([0.01, 0.01, 0.01], [3.0, 3.0, 3.0], 1.4, 0.4, name="coat"), preset_layer("skin1").replace(eta=1.4)))
+    prof = synthetic_profile(truth, noise=0.01)
+    kw = dict(free=["thickness"], bounds={"thickness": (0.02, 5.0)}, global_algorithm="none")
+    with pytest.warns(FitWarning, match="point source is used"):
+        ext = fit_profile(prof, truth, source="extended", **kw)
+    point = quiet_fit(prof, truth, **kw)
+    assert ext.value("layers[0].thickness") == point.value("layers[0].thickness")
+
+
 def test_unconstrained_thickness_is_flagged():
     # An absorbing 8 mm top layer (sigma_tr d >= 20 in every channel for any d in the bounds: the core
     # treats it as a half-space), so the data say nothing about its thickness.
