@@ -469,24 +469,26 @@ class Renderer:
         on_cpu = self.dot_product == "cpu"
         self.dot_prog = None if (in_vs or on_cpu) else self._keep(ctx.compute_shader(_DOT_CS.format(diffuse=diffuse)))
 
-        # stored transports: cells j0.., (n, 3, n_stored), scaled per cell and channel for float16
-        cells = np.transpose(np.asarray(t.cells[rows, j0:, :], dtype=np.float32), (0, 2, 1))
-        if half:
-            peak = np.max(cells, axis=0) if n_stored else np.zeros((3, 0), np.float32)
-            scale = np.where(peak > 0, _HALF_TARGET / np.where(peak > 0, peak, 1.0), 1.0).astype(np.float32)
-            packed = np.zeros((n, 3, self._width), dtype=np.float16)
-            packed[:, :, :n_stored] = cells * scale[None]
-            data = packed.view(np.uint32)
-        else:
-            scale = np.ones((3, n_stored), np.float32)
-            data = cells
-        self._scale = scale
         self.buffers = {}
         if on_cpu:
             # channel-major float32 copy of all cells, the own-disc ones included (the transports hold
             # them; the GPU paths sum those in closed form only to save storage): one product per edit
             self._cpu_cells = np.ascontiguousarray(np.transpose(np.asarray(t.cells[rows], np.float32), (2, 0, 1)))
+            scale = np.ones((3, n_stored), np.float32)
             data = np.zeros(4, np.uint32)  # the shader does not read the stored cells
+        else:
+            # stored transports: cells j0.., (n, 3, n_stored), scaled per cell and channel for float16
+            cells = np.transpose(np.asarray(t.cells[rows, j0:, :], dtype=np.float32), (0, 2, 1))
+            if half:
+                peak = np.max(cells, axis=0) if n_stored else np.zeros((3, 0), np.float32)
+                scale = np.where(peak > 0, _HALF_TARGET / np.where(peak > 0, peak, 1.0), 1.0).astype(np.float32)
+                packed = np.zeros((n, 3, self._width), dtype=np.float16)
+                packed[:, :, :n_stored] = cells * scale[None]
+                data = packed.view(np.uint32)
+            else:
+                scale = np.ones((3, n_stored), np.float32)
+                data = cells
+        self._scale = scale
 
         def buffer(slot, array=None, reserve=None):
             if array is not None:
