@@ -158,3 +158,20 @@ def test_display_mesh_is_a_subset_decimation():
     for bad in (0, 3, 2.5, True, "10"):
         with pytest.raises(ValueError, match="max_faces"):
             display_mesh(m, bad)
+
+
+def test_display_mesh_of_an_open_surface_keeps_its_outline():
+    # a wavy 10 mm square sheet (open: a boundary all round): the decimation still draws a subset of
+    # the vertices, and the corners stay (the bounding box is the sheet's)
+    from layerlux.render import display_mesh
+
+    n = 30
+    x, y = np.meshgrid(np.linspace(0.0, 10.0, n), np.linspace(0.0, 10.0, n))
+    v = np.stack([x.ravel(), y.ravel(), 0.5 * np.sin(x.ravel()) * np.cos(y.ravel())], axis=1)
+    quads = [(i * n + j, i * n + j + 1, i * n + j + n, i * n + j + n + 1) for i in range(n - 1) for j in range(n - 1)]
+    f = [t for a, b, c, d in quads for t in ((a, b, c), (b, d, c))]
+    m = mesh_from_arrays(v, np.array(f), unit_mm=1.0)
+    d = display_mesh(m, 300)
+    assert d.n_faces <= 300 and not d.mesh.closed and not m.closed
+    assert np.array_equal(d.mesh.positions_mm, m.positions_mm[d.vertex_index])
+    assert np.allclose(d.mesh.bounds_mm[0][:2], 0.0) and np.allclose(d.mesh.bounds_mm[1][:2], 10.0)
