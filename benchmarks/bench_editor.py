@@ -15,10 +15,12 @@ and then the panel (imgui, including the live R(r) plot) and the buffer swap.
 
 The editor draws a display mesh by default (``--display-faces auto``: one
 triangle per 10 pixels of the picture, a decimation onto a subset of the
-vertices whose radiance is unchanged) and does the dot product on the CPU on
-llvmpipe (``Renderer(dot_product="auto")``).  Baselines, measured in the same
-run:
+vertices whose radiance is unchanged), a quarter of that while edits keep
+coming (``--drag-faces auto``; the at-rest mesh again INTERACTIVE_S after the
+last edit), and does the dot product on the CPU on llvmpipe
+(``Renderer(dot_product="auto")``).  Baselines, measured in the same run:
 
+* the same edits without the drag mesh (``drag_faces=None``);
 * the same edits in an editor drawing the full mesh (``display_faces=None``);
 * recomputing the transports for each edit (what a renderer without the
   precomputed, material-independent transports would need): the precompute
@@ -66,6 +68,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=120, help="frames with a moving slider (default 120)")
     ap.add_argument("--baseline-frames", type=int, default=40, help="frames of the full-mesh baseline")
     ap.add_argument("--display-faces", type=int, default=None, help="triangles drawn (default: one per 10 pixels)")
+    ap.add_argument("--drag-faces", type=int, default=None, help="triangles drawn while dragging (default: a quarter)")
     ap.add_argument("--size-mm", type=float, default=156.0)
     ap.add_argument("--edge-mm", type=float, default=0.8, help="remesh edge (0.8: ~106k vertices)")
     ap.add_argument("--size", default="800x600")
@@ -116,9 +119,11 @@ def _run(a, w: int, h: int) -> None:
     state = st.EditorState(stack=stack, basis=st.BasisSpec("box", 64))
     cache = Path(a.cache) if a.cache else default_cache_dir()
     budget = a.display_faces if a.display_faces is not None else default_display_faces((w, h))
+    drag_budget = a.drag_faces if a.drag_faces is not None else budget // 4
     coat = stack.layers[0]
     t0 = time.perf_counter()
-    with EditorApp(mesh, state, size=(w, h), vsync=False, cache=cache, title="bench_editor", display_faces=budget) as app:
+    with EditorApp(mesh, state, size=(w, h), vsync=False, cache=cache, title="bench_editor", display_faces=budget,
+                   drag_faces=drag_budget) as app:  # fmt: skip
         t_open = time.perf_counter() - t0
         t0 = time.perf_counter()
         app.wait_precompute()
@@ -128,11 +133,25 @@ def _run(a, w: int, h: int) -> None:
               f"{w}x{h}, 64 box functions; window {app.window.buffer_size[0]}x{app.window.buffer_size[1]} "
               f"(panel + picture)")  # fmt: skip
         d = app.display
+        dd = app.display_drag
         print(f"drawn: {d.n_faces if d else mesh.n_faces} triangles / {d.n_vertices if d else mesh.n_vertices} vertices "
-              f"(window opened with the decimation in {t_open:.1f} s); dot product: {app.renderer.dot_product}")  # fmt: skip
+              f"at rest, {dd.n_faces if dd else '-'} triangles / {dd.n_vertices if dd else '-'} vertices while dragging "
+              f"(window opened with the decimations in {t_open:.1f} s); dot product: {app.renderer.dot_product}")  # fmt: skip
         print(f"transports: {app.transport_status} ({t_pre:.1f} s until the first frame)")
         computed = "from the cache" not in app.transport_status
         rows, t_all = _slider_frames(app, coat, a.frames)
+        drag_shown = app._shown is app.renderer_drag
+        # the slider stops: the next frame after INTERACTIVE_S is the at-rest picture
+        from layerlux.editor.app import INTERACTIVE_S
+
+        time.sleep(INTERACTIVE_S + 0.02)
+        t = time.perf_counter()
+        app.frame()
+        t_refine = 1e3 * (time.perf_counter() - t)
+        refined = app._shown is app.renderer
+    with EditorApp(mesh, state, size=(w, h), vsync=False, cache=cache, title="bench_editor rest", display_faces=budget) as app:
+        app.wait_precompute()
+        rest, _ = _slider_frames(app, coat, a.baseline_frames)
     with EditorApp(mesh, state, size=(w, h), vsync=False, cache=cache, title="bench_editor full") as app:
         app.wait_precompute()
         base, _ = _slider_frames(app, coat, a.baseline_frames)
@@ -152,6 +171,14 @@ def _run(a, w: int, h: int) -> None:
     print(f"    blit to window  {m('blit_ms'):7.2f} ms")
     print(f"    imgui panel     {m('panel_ms'):7.2f} ms  (widgets, R(r) plot, imgui draw)")
     print(f"    swap + events   {m('swap_ms'):7.2f} ms  (presenting the window through Xvfb)")
+    print(f"  frames drawn with the drag mesh: {'yes' if drag_shown else 'NO'}; the at-rest frame after the slider "
+          f"stopped: {t_refine:.1f} ms ({'at-rest mesh' if refined else 'NOT the at-rest mesh'})")  # fmt: skip
+    rframe = m("frame_ms", rest)
+    print()
+    print(f"baseline, no drag mesh (the at-rest mesh on every frame), {a.baseline_frames} frames:")
+    print(f"  median frame {rframe:.1f} ms = {1e3 / rframe:.1f} fps; edit path {m('edit_ms', rest):.1f} ms, "
+          f"draw {m('draw_ms', rest):.1f} ms, swap {m('swap_ms', rest):.1f} ms")  # fmt: skip
+    print(f"  ratio no-drag-mesh frame / editor frame = {rframe / frame:.2f}")
     bframe = m("frame_ms", base)
     print()
     print(f"baseline, the full mesh drawn ({mesh.n_faces} triangles), {a.baseline_frames} frames:")

@@ -247,3 +247,53 @@ def _window_events_check(sphere_path) -> None:
         wnd.glfw_key_event_callback(handle, glfw.KEY_ESCAPE, 0, glfw.PRESS, 0)
         assert app.is_closing
     print("ok")
+
+
+def test_a_coarser_mesh_while_dragging_and_the_usual_one_at_rest(display, sphere_ply):
+    """While edits keep coming the editor draws its drag mesh; once they stop
+    (INTERACTIVE_S), and for every screenshot, the usual one.  In a fresh
+    interpreter, for the reason given above."""
+    code = f"import test_editor_script as t; t._drag_mesh_check({str(sphere_ply)!r})"
+    r = subprocess.run([sys.executable, "-W", "error", "-c", code], cwd=os.path.dirname(__file__),
+                       env=display.env(), capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.stdout.strip() == "ok"
+
+
+def _drag_mesh_check(sphere_path) -> None:
+    import time
+
+    from layerlux.editor.app import INTERACTIVE_S, EditorApp
+    from layerlux.render import load_mesh
+
+    mesh = load_mesh(sphere_path)  # 1280 triangles
+    state = st.EditorState(basis=st.BasisSpec("box", 16))
+    with EditorApp(mesh, state, size=SIZE, vsync=False, cache=None, drag_faces=200) as app:
+        assert app.display is None and app.display_drag.n_faces <= 200
+        # every drag-mesh vertex is a mesh vertex
+        assert np.array_equal(app.display_drag.mesh.positions_mm, mesh.positions_mm[app.display_drag.vertex_index])
+        app.wait_precompute(timeout_s=60)
+        app.frame()
+        assert app._shown is app.renderer  # nothing edited yet: the picture at rest
+        rest = app.image()
+        coat = app.state.stack.layers[0]
+        app.edit(st.SetLayerParam(0, "sigma_s_prime", (coat.sigma_s_prime * 1.5).tolist()), raise_errors=True)
+        app.frame()
+        assert app.interacting and app._shown is app.renderer_drag
+        # a screenshot is the at-rest renderer's, with the new material
+        edited = app.image()
+        assert app._shown is app.renderer and not np.array_equal(edited, rest)
+        time.sleep(INTERACTIVE_S + 0.05)
+        app.frame()
+        assert not app.interacting and app._shown is app.renderer
+        assert np.array_equal(app.image(), edited)
+        # the drag frame shows the same material on the coarser mesh: close to the at-rest one
+        app.edit(st.SetLayerParam(0, "sigma_s_prime", (coat.sigma_s_prime * 1.5 + 1e-9).tolist()), raise_errors=True)
+        app.frame()
+        drag = np.frombuffer(app.renderer_drag.color.read(), np.float32).reshape(SIZE[1], SIZE[0], 4)[::-1]
+        both = (drag[..., 3] > 0) & (edited[..., 3] > 0)
+        rel = np.sqrt(np.mean((drag[both, :3] - edited[both, :3]) ** 2)) / np.sqrt(np.mean(edited[both, :3] ** 2))
+        # 200 of 1280 triangles on a 10 mm sphere at 160x120: the faceted silhouette and the
+        # interpolation over ~2.5x longer edges; measured 0.083, bound 0.2
+        assert rel < 0.2, rel
+    print("ok")

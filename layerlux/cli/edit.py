@@ -39,6 +39,9 @@ def register(sub) -> None:
     add_scene_args(
         p, exposure_help="display and PNG exposure (default: automatic from the first frame)", display_default="auto"
     )
+    p.add_argument("--drag-faces", default="auto", metavar="auto|off|N",
+                   help="triangles drawn while a slider or the view is being dragged (default auto: a quarter of "
+                   "those drawn at rest); the picture at rest, screenshots and EXRs use the usual ones")
     p.add_argument("--no-vsync", action="store_true", help="do not wait for the display between frames (always off with --script)")
     p.set_defaults(func=run)
 
@@ -54,6 +57,14 @@ def run(args) -> int:
     size = parse_size(args.size, minimum=16)
     remesh_edge = check_scene_options(args)
     budget = display_budget(args, size)
+    drag = str(args.drag_faces).strip().lower()
+    if drag not in ("auto", "off"):
+        try:
+            drag_faces = int(drag)
+        except ValueError:
+            raise ValueError(f"--drag-faces must be 'auto', 'off' or a triangle count, got {args.drag_faces!r}") from None
+        if drag_faces < 4:
+            raise ValueError(f"--drag-faces must be at least 4 triangles, got {drag_faces}")
     if args.cache and args.no_cache:
         raise ValueError("give --cache or --no-cache, not both")
     if args.material and args.preset:
@@ -104,7 +115,7 @@ def run(args) -> int:
     with EditorApp(
         mesh, state, size=size, fov_deg=args.fov, precision=args.precision, cache=cache,
         shadows=not args.no_shadows, vsync=not (args.no_vsync or steps is not None), display_faces=budget,
-        dot_product=args.dot_product,
+        dot_product=args.dot_product, drag_faces=_drag_budget(drag, budget, mesh),
     ) as app:  # fmt: skip
         if steps is None:
             app.run()
@@ -118,3 +129,12 @@ def run(args) -> int:
         print(f"{app.transport_status}")
         print(f"script: {len(steps)} steps in {time.perf_counter() - t0:.1f} s; {app.frames} frames")
     return 0
+
+
+def _drag_budget(option: str, budget: int | None, mesh) -> int | None:
+    """--drag-faces as a triangle count (None: off): 'auto' is a quarter of the triangles drawn at rest."""
+    if option == "off":
+        return None
+    if option == "auto":
+        return max(4, (budget if budget is not None else mesh.n_faces) // 4)
+    return int(option)

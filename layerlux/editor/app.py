@@ -69,6 +69,10 @@ void main() {
 """
 
 
+#: seconds after the last edit of material or view during which the drag mesh is drawn
+INTERACTIVE_S = 0.25
+
+
 class WindowUnavailableError(OSError):
     """No window with an OpenGL 4.3 context could be opened (no display, or too old a driver)."""
 
@@ -154,6 +158,12 @@ class EditorApp:
         default here; ``layerlux edit`` passes one triangle per 10 pixels).
     dot_product : {"auto", "cpu", "compute", "vertex"}
         Where the renderer's dot product runs (:class:`layerlux.render.Renderer`).
+    drag_faces : int or None
+        While the material or the view keeps changing (an edit less than
+        :data:`INTERACTIVE_S` ago: a slider or an orbit being dragged), draw an
+        even coarser display mesh of at most this many triangles, and the
+        usual one as soon as the changes stop.  Screenshots and EXRs always
+        come from the usual one.  None (the default): no coarser mesh.
     """
 
     def __init__(
@@ -170,6 +180,7 @@ class EditorApp:
         title: str = "layerlux edit",
         display_faces: int | None = None,
         dot_product: str = "auto",
+        drag_faces: int | None = None,
     ):
         import moderngl
 
@@ -190,6 +201,15 @@ class EditorApp:
             from layerlux.render import display_mesh
 
             self.display = display_mesh(mesh, int(display_faces))
+        self.display_drag = None
+        drawn = self.display.mesh if self.display is not None else mesh
+        if drag_faces is not None and int(drag_faces) < drawn.n_faces:
+            from layerlux.render import DisplayMesh, display_mesh
+
+            # decimate what is drawn at rest (fast: it is already coarse), then map to the full mesh
+            coarse = display_mesh(drawn, int(drag_faces))
+            index = coarse.vertex_index if self.display is None else self.display.vertex_index[coarse.vertex_index]
+            self.display_drag = DisplayMesh(coarse.mesh, index, mesh.n_vertices)
         w, h = self.size
         self._target, self._distance = st.Orbit.framing(mesh, w / h, fov_deg=self.fov_deg)
         state = state if state is not None else st.EditorState()
@@ -227,7 +247,13 @@ class EditorApp:
         self._blit_vao = self.ctx.vertex_array(self._blit_prog, [])
         self._wire_events()
 
-        self.renderer = None
+        self.renderer = None  # draws self.display (or the mesh): the picture at rest and every output
+        self.renderer_drag = None  # draws self.display_drag while edits keep coming
+        self._shown = None  # the renderer whose frame the window shows
+        self._uploaded: dict = {}  # renderer -> version of the material it holds
+        self._material_version = 0
+        self._values = None  # (cell values, eta, roughness) of the current material
+        self._last_change = -math.inf  # perf_counter of the last edit of material or view
         self.basis = None  # of the transports the renderer has
         self.edit_path: st.EditPath | None = None
         self.job: PrecomputeJob | None = None
@@ -262,9 +288,10 @@ class EditorApp:
         if self.job is not None:
             self.job.cancel()
             self.job = None
-        if self.renderer is not None:
-            self.renderer.release()
-            self.renderer = None
+        for r in (self.renderer, self.renderer_drag):
+            if r is not None:
+                r.release()
+        self.renderer = self.renderer_drag = self._shown = None
         if getattr(self, "_gui", None) is not None:
             self._gui.shutdown()
             self._gui = None
@@ -297,6 +324,7 @@ class EditorApp:
     def set_state(self, new: st.EditorState) -> None:
         old = self.state
         self.state = new
+        self._last_change = time.perf_counter()
         if new.stack != old.stack or new.roughness != old.roughness:
             self._material_dirty = True
             if self._edit_pending_since is None:
@@ -353,14 +381,23 @@ class EditorApp:
         from layerlux.render import Renderer
 
         t0 = time.perf_counter()
-        w, h = self.size
-        new = Renderer(
-            self.mesh, job.transport, job.lighting, size=self.size, camera=self.camera(),
-            precision=self.precision, display=self.display, dot_product=self.dot_product, ctx=self.ctx,
-        )  # fmt: skip
-        if self.renderer is not None:
-            self.renderer.release()
-        self.renderer = new
+        made = []
+        try:
+            for display in (self.display, self.display_drag) if self.display_drag is not None else (self.display,):
+                made.append(Renderer(
+                    self.mesh, job.transport, job.lighting, size=self.size, camera=self.camera(),
+                    precision=self.precision, display=display, dot_product=self.dot_product, ctx=self.ctx,
+                ))  # fmt: skip
+        except BaseException:
+            for r in made:
+                r.release()
+            raise
+        for r in (self.renderer, self.renderer_drag):
+            if r is not None:
+                r.release()
+        self.renderer, self.renderer_drag = made[0], (made[1] if len(made) > 1 else None)
+        self._shown = None
+        self._uploaded = {}
         self.basis = job.tag
         self.edit_path = st.EditPath(self.basis)
         self._material_dirty = True
@@ -387,8 +424,10 @@ class EditorApp:
                      error=True)  # fmt: skip
             self._material_dirty = False
             return
+        self._values = (res.values, s.eta, s.roughness)
+        self._material_version += 1
         t0 = time.perf_counter()
-        self.renderer.set_cell_values(res.values, eta=s.eta, roughness=s.roughness)
+        self._upload(self._active_renderer())
         upload = time.perf_counter() - t0
         self._result = res
         self._captured = self.edit_path.captured_fraction(s.stack, res.values)
@@ -401,16 +440,39 @@ class EditorApp:
         self._material_dirty = False
         self._scene_dirty = True
 
-    def draw_scene(self) -> bool:
-        """Bring the renderer's frame up to date; returns False if there is no renderer yet."""
+    @property
+    def interacting(self) -> bool:
+        """Edits are coming in: the last change of material or view was less than INTERACTIVE_S ago."""
+        return time.perf_counter() - self._last_change < INTERACTIVE_S
+
+    def _active_renderer(self, *, at_rest: bool = False):
+        """The renderer for this frame: the drag one while edits keep coming (if there is one)."""
+        if self.renderer_drag is not None and not at_rest and self.interacting:
+            return self.renderer_drag
+        return self.renderer
+
+    def _upload(self, r) -> None:
+        if self._values is not None and self._uploaded.get(id(r)) != self._material_version:
+            values, eta, roughness = self._values
+            r.set_cell_values(values, eta=eta, roughness=roughness)
+            self._uploaded[id(r)] = self._material_version
+
+    def draw_scene(self, *, at_rest: bool = False) -> bool:
+        """Bring the frame up to date (with ``at_rest``, the at-rest renderer's
+        even while edits are coming); returns False if there is no renderer yet."""
         if self.renderer is None:
             return False
         self._update_material()
+        r = self._active_renderer(at_rest=at_rest)
+        if self._shown is not None and r is not self._shown:
+            self._scene_dirty = True  # e.g. the drag has ended: the at-rest picture is due
         if self._scene_dirty:
-            self.renderer.set_camera(self.camera())
+            self._upload(r)
+            r.set_camera(self.camera())
             self.ctx.disable(self._mgl.BLEND)
             t0 = time.perf_counter()
-            self.renderer.draw()
+            r.draw()
+            self._shown = r
             now = time.perf_counter()
             self.timings["draw_ms"] = 1e3 * (now - t0)
             if self._edit_pending_since is not None:
@@ -420,7 +482,7 @@ class EditorApp:
             if self.state.exposure is None:
                 from layerlux.render import tonemap
 
-                _, e = tonemap(self.renderer.read())
+                _, e = tonemap(r.read())
                 self.state = replace(self.state, exposure=e)
         return True
 
@@ -439,11 +501,11 @@ class EditorApp:
         ctx.viewport = (0, 0, bw, bh)
         ctx.scissor = None
         ctx.clear(0.11, 0.11, 0.12)
-        if self.renderer is not None:
+        if self._shown is not None:
             x, y, vw, vh = self._view_rect()
             ctx.viewport = (x, y, vw, vh)
             ctx.disable(self._mgl.DEPTH_TEST | self._mgl.CULL_FACE | self._mgl.BLEND)
-            self.renderer.color.use(location=0)
+            self._shown.color.use(location=0)
             self._blit_prog["image"].value = 0
             self._blit_prog["exposure"].value = float(self.state.exposure or 1.0)
             self._blit_vao.render(self._mgl.TRIANGLE_STRIP, vertices=4)
@@ -486,7 +548,8 @@ class EditorApp:
         while not self.is_closing:
             t0 = time.perf_counter()
             self.frame()
-            idle = not (self.busy or self._material_dirty or self._scene_dirty or self._drag)
+            idle = not (self.busy or self._material_dirty or self._scene_dirty or self._drag
+                        or self._shown is not self.renderer)  # fmt: skip
             if idle:  # nothing moves: no need to spin the CPUs (llvmpipe shares them with the worker)
                 time.sleep(max(0.0, 1.0 / 60.0 - (time.perf_counter() - t0)))
 
@@ -513,7 +576,7 @@ class EditorApp:
     # -- outputs --------------------------------------------------------------------------
     def image(self) -> np.ndarray:
         """The current frame at the render size, (h, w, 4) float32 linear radiance and coverage."""
-        if not self.draw_scene():
+        if not self.draw_scene(at_rest=True):
             raise RuntimeError("no frame yet: the transports are still being precomputed")
         return self.renderer.read()
 
@@ -717,8 +780,10 @@ class _PanelState:
         app, imgui = self.app, self.app._imgui
         t = app.timings
         imgui.text(f"{app.fps:5.1f} fps   draw {t['draw_ms']:.1f} ms   {app.mesh.n_vertices} vertices")
-        if app.display is not None:
-            imgui.text_disabled(f"  drawn: {app.display.n_faces} of {app.mesh.n_faces} triangles")
+        if app.display is not None or app.display_drag is not None:
+            at_rest = app.display.n_faces if app.display is not None else app.mesh.n_faces
+            drag = f", {app.display_drag.n_faces} while dragging" if app.display_drag is not None else ""
+            imgui.text_disabled(f"  drawn: {at_rest} of {app.mesh.n_faces} triangles{drag}")
         imgui.text(f"last edit {t['edit_ms']:.2f} ms, edit to frame {app.edit_to_frame_ms:.1f} ms")
         imgui.text_disabled(
             f"  profile {t['profile_ms']:.2f} + projection {t['projection_ms']:.2f} + upload {t['upload_ms']:.2f} ms"
