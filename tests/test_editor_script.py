@@ -186,6 +186,15 @@ def test_bad_script_fails_before_any_window(sphere_ply, tmp_path):
     assert not (tmp_path / "a.png").exists()
 
 
+@pytest.mark.parametrize("option, value", [("--drag-faces", "few"), ("--drag-faces", "2"), ("--display-faces", "lots")])
+def test_bad_triangle_budgets_fail_before_any_window(sphere_ply, tmp_path, option, value):
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}  # rejected before a window is asked for
+    r = _edit([sphere_ply, option, value, *ARGS], env=env, cwd=tmp_path)
+    assert r.returncode == 2
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and option in err[0] and "Traceback" not in r.stderr, r.stderr
+
+
 def test_no_display_is_a_one_line_error(sphere_ply, tmp_path):
     (tmp_path / "s.json").write_text(json.dumps([{"screenshot": "a.png"}]))
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
