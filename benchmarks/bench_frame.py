@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -31,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine  # noqa: E402
+from _common import machine, median_time  # noqa: E402
 
 from layerlux.profiles import LayerStack, reflectance  # noqa: E402
 from layerlux.profiles.wavelet import choose_r_max, make_basis  # noqa: E402
@@ -54,13 +53,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def med(fn, repeat=15):
-    fn()
-    ts = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return 1e3 * statistics.median(ts)
+    """Median of ``repeat`` timed calls after one untimed one, in ms."""
+    return 1e3 * median_time(fn, repeat=repeat, warmup=1)
 
 
 def main() -> None:

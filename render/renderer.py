@@ -593,24 +593,30 @@ class Renderer:
         if self.eta != self.transport.eta:
             entry = _hemispherical_transmittance(self.eta) / _hemispherical_transmittance(self.transport.eta)
         vv = v * (entry / math.pi)
+        if self.dot_product == "cpu":
+            self._cpu_dot(vv.astype(np.float32))
+        else:
+            self._upload_gpu_coefficients(vv, v * entry)
+        self._values = v
+        self._direct = False
+        self._dot_stale = True
+
+    def _upload_gpu_coefficients(self, vv: np.ndarray, vs: np.ndarray) -> None:
+        """What the shaders' dot product reads: the stored cells' coefficients
+        ``vv`` = v entry / pi (divided by the float16 scales), and the own-disc
+        table from ``vs`` = v entry for the cells below J0."""
         j0 = self._j0
         coef = np.zeros((3, max(self._width, 1)), np.float32)
         coef[:, : self._n_cells - j0] = vv[:, j0:] / self._scale
         self.buffers[1].write(coef.tobytes())
         # own disc, cells below J0: (1/pi) v_j E_o pi (min(e_j+1, rho)^2 - min(e_j, rho)^2), the pi
         # cancelling: Q_k = sum_{j<k} v_j (e_j+1^2 - e_j^2) for k <= J0, then (v_k, e_k^2) for k < J0
-        vs = v * entry
         e2 = np.asarray(self.transport.edges_mm, dtype=np.float64) ** 2
         low = np.zeros((2 * (j0 + 1), 4))
         low[1 : j0 + 1, :3] = np.cumsum((vs[:, :j0] * np.diff(e2)[:j0]).T, axis=0)
         low[j0 + 1 : 2 * j0 + 1, :3] = vs[:, :j0].T
         low[j0 + 1 : 2 * j0 + 1, 3] = e2[:j0]
         self.buffers[5].write(low.astype(np.float32).tobytes())
-        if self.dot_product == "cpu":
-            self._cpu_dot(vv.astype(np.float32))
-        self._values = v
-        self._direct = False
-        self._dot_stale = True
 
     def _cpu_dot(self, coef: np.ndarray) -> None:
         """The dot product in numpy: every cell's transport times ``coef``

@@ -104,22 +104,30 @@ def add_scene_args(p, *, exposure_help: str, display_default: str = "full") -> N
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the transport cache")
 
 
+def parse_faces(value, option: str, words: tuple[str, str]) -> str | int:
+    """A triangle-budget option: one of the two ``words`` (lower case) or a count >= 4."""
+    text = str(value).strip().lower()
+    if text in words:
+        return text
+    try:
+        n = int(text)
+    except ValueError:
+        raise ValueError(f"{option} must be '{words[0]}', '{words[1]}' or a triangle count, got {value!r}") from None
+    if n < 4:
+        raise ValueError(f"{option} must be at least 4 triangles, got {n}")
+    return n
+
+
 def display_budget(args, size) -> int | None:
     """The --display-faces option as a triangle count for ``size`` (w, h), or None for the full mesh."""
-    value = str(args.display_faces).strip().lower()
+    value = parse_faces(args.display_faces, "--display-faces", ("full", "auto"))
     if value == "full":
         return None
     if value == "auto":
         from layerlux.render import default_display_faces
 
         return default_display_faces(size)
-    try:
-        n = int(value)
-    except ValueError:
-        raise ValueError(f"--display-faces must be 'full', 'auto' or a triangle count, got {args.display_faces!r}") from None
-    if n < 4:
-        raise ValueError(f"--display-faces must be at least 4 triangles, got {n}")
-    return n
+    return value
 
 
 def check_scene_options(args) -> float | None:

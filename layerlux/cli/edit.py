@@ -15,7 +15,7 @@ import time
 
 from layerlux.profiles import preset_names
 
-from ._common import add_scene_args, check_output_path, check_scene_options, display_budget, parse_size
+from ._common import add_scene_args, check_output_path, check_scene_options, display_budget, parse_faces, parse_size
 
 
 def register(sub) -> None:
@@ -57,14 +57,7 @@ def run(args) -> int:
     size = parse_size(args.size, minimum=16)
     remesh_edge = check_scene_options(args)
     budget = display_budget(args, size)
-    drag = str(args.drag_faces).strip().lower()
-    if drag not in ("auto", "off"):
-        try:
-            drag_faces = int(drag)
-        except ValueError:
-            raise ValueError(f"--drag-faces must be 'auto', 'off' or a triangle count, got {args.drag_faces!r}") from None
-        if drag_faces < 4:
-            raise ValueError(f"--drag-faces must be at least 4 triangles, got {drag_faces}")
+    drag = parse_faces(args.drag_faces, "--drag-faces", ("auto", "off"))
     if args.cache and args.no_cache:
         raise ValueError("give --cache or --no-cache, not both")
     if args.material and args.preset:
@@ -131,10 +124,10 @@ def run(args) -> int:
     return 0
 
 
-def _drag_budget(option: str, budget: int | None, mesh) -> int | None:
+def _drag_budget(option: str | int, budget: int | None, mesh) -> int | None:
     """--drag-faces as a triangle count (None: off): 'auto' is a quarter of the triangles drawn at rest."""
     if option == "off":
         return None
     if option == "auto":
         return max(4, (budget if budget is not None else mesh.n_faces) // 4)
-    return int(option)
+    return option
