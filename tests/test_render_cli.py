@@ -16,39 +16,58 @@ RUNNER = (
     "cli.COMMANDS = cli.COMMANDS if r in cli.COMMANDS else cli.COMMANDS + (r,); sys.exit(cli.main(sys.argv[1:]))"
 )
 FAST = ["--size-mm", "20", "--remesh", "2.0", "--basis", "16"]
+# the same scene from a mesh remeshed once, here: the cache test runs the same command twice and must
+# get the same mesh both times, which it need not from a fresh remesh (CI twice missed the cache there)
+FIXED = ["--size-mm", "20", "--remesh", "none", "--basis", "16"]
+
+
+@pytest.fixture(scope="module")
+def small_bunny(tmp_path_factory):
+    """The bunny remeshed to 2 mm edges at 20 mm, as an ASCII PLY with exact float64 coordinates."""
+    from layerlux.render import load_mesh, remesh
+
+    m = remesh(load_mesh(BUNNY, size_mm=20), 2.0)
+    lines = ["ply", "format ascii 1.0", f"element vertex {m.n_vertices}", "property double x", "property double y",
+             "property double z", f"element face {m.n_faces}", "property list uchar int vertex_indices",
+             "end_header"]  # fmt: skip
+    lines += [" ".join(repr(float(c)) for c in p) for p in m.positions_mm]
+    lines += [f"3 {a} {b} {c}" for a, b, c in m.faces]
+    path = tmp_path_factory.mktemp("mesh") / "small_bunny.ply"
+    path.write_text("\n".join(lines) + "\n")
+    return path
 
 
 def run(*args, cwd=None):
     return subprocess.run([sys.executable, "-c", RUNNER, *args], capture_output=True, text=True, cwd=cwd)
 
 
-def test_png_and_exr_of_the_right_size(tmp_path):
+def test_png_and_exr_of_the_right_size(tmp_path, small_bunny):
     import matplotlib.image
 
     from layerlux.render import read_exr
 
     cache = tmp_path / "cache"
     png, exr = tmp_path / "b.png", tmp_path / "b.exr"
-    out = run("render", str(BUNNY), "--material", str(SAMPLE), "--out", str(png), "--size", "64x48",
-              "--cache", str(cache), *FAST)  # fmt: skip
+    out = run("render", str(small_bunny), "--material", str(SAMPLE), "--out", str(png), "--size", "64x48",
+              "--cache", str(cache), *FIXED)  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert "scaled to a largest extent of 20 mm" in out.stdout and "computed and cached" in out.stdout, out.stdout
     img = matplotlib.image.imread(png)
     assert img.shape[:2] == (48, 64) and img[..., :3].max() > 0.5, (img.shape, img[..., :3].max(), out.stdout)
-    out = run("render", str(BUNNY), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
-              "--cache", str(cache), "--light", "dir:0,-1,-1:2", *FAST)  # fmt: skip
+    out = run("render", str(small_bunny), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
+              "--cache", str(cache), "--light", "dir:0,-1,-1:2", *FIXED)  # fmt: skip
     assert out.returncode == 0, out.stderr
     rad = read_exr(exr)
     assert rad.shape == (48, 64, 4) and np.all(np.isfinite(rad)) and rad[..., 3].max() == 1.0, (rad.shape, out.stdout)
     # the same scene but another light: a new key, so not served from the cache
     assert "computed and cached" in out.stdout, out.stdout
-    out = run("render", str(BUNNY), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
-              "--cache", str(cache), "--light", "dir:0,-1,-1:2", *FAST)  # fmt: skip
+    out = run("render", str(small_bunny), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
+              "--cache", str(cache), "--light", "dir:0,-1,-1:2", *FIXED)  # fmt: skip
     assert "loaded from the cache" in out.stdout, out.stdout + out.stderr
     # a display mesh: fewer triangles drawn over the same transports (from the cache)
-    out = run("render", str(BUNNY), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
+    out = run("render", str(small_bunny), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
               "--cache", str(cache), "--light", "dir:0,-1,-1:2", "--display-faces", "300", "--dot-product", "compute",
-              *FAST)  # fmt: skip
+              *FIXED)  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert "(dot product: compute)" in out.stdout and "display: " in out.stdout, out.stdout
     assert "loaded from the cache" in out.stdout, out.stdout
