@@ -176,7 +176,9 @@ class HankelPlan:
         self.k = np.exp(self.offset) / r[::-1]
         self.k.setflags(write=False)
         if method == "qfht":
-            self._jhat, self._left, self._disc = _qfht_kernel(self.n, round(dln, 15), round(self.offset, 15), kernel)
+            # the key to 12 digits: grids with the same step made from different r_min agree to ~1e-16
+            self._jhat, self._left, self._disc = _qfht_kernel(self.n, float(f"{dln:.12g}"), float(f"{self.offset:.12g}"),
+                                                              kernel)  # fmt: skip
 
     def __repr__(self) -> str:
         return (

@@ -57,8 +57,10 @@ __all__ = [
 
 #: sigma_tr * thickness above which a finite layer is treated as semi-infinite.
 OPTICALLY_THICK = 20.0
-#: target log step of the radial grid; the QFHT's error scales with its square
+#: log step of the radial grid; the QFHT's error scales with its square
 _DLN = 0.004
+#: the coarser step for spans that 8192 points at _DLN cannot cover
+_DLN_WIDE = 0.006
 _N_MIN, _N_MAX = 1024, 8192
 
 
@@ -87,8 +89,14 @@ def profile_grid(stack: LayerStack, r_mm=None) -> np.ndarray:
     (where the profile has fallen by about e^-40), or 1e5 transport mean free
     paths where a layer does not absorb and the profile decays only as a power
     law.  Radii beyond it get R = 0 (the profile is below ~1e-15 of its peak
-    there).  The step is about 0.004 in ln r (1024 to 8192 points).  ``r_mm``
-    is accepted for API symmetry and validated, but does not move the grid.
+    there).  The step is 0.004 in ln r, whatever the stack (0.006 for spans
+    that 8192 points cannot cover), and the point count a power of two from
+    1024 to 8192; the points to spare extend the grid below the low end.  A fixed
+    step keeps the QFHT's kernel, which depends on the step and the point
+    count only, shared by all stacks with the same count: a material edit or
+    a new trial in a fit reuses it instead of computing it again (~20 ms).
+    ``r_mm`` is accepted for API symmetry and validated, but does not move
+    the grid.
     """
     if r_mm is not None:
         _as_radii(r_mm)
@@ -108,12 +116,16 @@ def profile_grid(stack: LayerStack, r_mm=None) -> np.ndarray:
     r_lo = 1e-3 * float(np.min(np.concatenate(small)))
     r_hi = float(np.max(np.concatenate(large)))
     span = math.log(r_hi / r_lo)
-    n = int(2 ** math.ceil(math.log2(max(span / _DLN, 2))))
+    dln = _DLN if span <= _DLN * (_N_MAX - 1) else _DLN_WIDE
+    n = int(2 ** math.ceil(math.log2(max(span / dln + 1.0, 2.0))))
     n = min(max(n, _N_MIN), _N_MAX)
-    # Beyond what N_MAX points can cover at a coarser step of 0.006, cap the top:
-    # such a request is far outside where any energy remains.
-    span = min(span, 0.006 * (_N_MAX - 1))
-    return log_grid(r_lo, r_lo * math.exp(span), n)
+    if (n - 1) * dln < span:
+        # beyond what N_MAX points cover at the coarser step the top is cut: such a
+        # request is far outside where any energy remains
+        return log_grid(r_lo, r_lo * math.exp(dln * (n - 1)), n)
+    # the spare points go below r_lo, where the profile is flat: above r_hi the
+    # transform's noise floor, weighted by r^2, would add up to visible energy
+    return log_grid(r_hi * math.exp(-dln * (n - 1)), r_hi, n)
 
 
 LAYER_MODELS = ("auto", "diffusion", "thin")

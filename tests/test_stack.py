@@ -174,3 +174,27 @@ def test_negative_multipole_lobe_is_clipped_and_reported():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert np.all(reflectance(stack, r) >= 0)
+
+
+def test_material_edits_reuse_the_transform_kernel():
+    # profile_grid's step is fixed (0.004 in ln r), not span / (n - 1): the QFHT
+    # kernel depends on the step and the point count only, so a run of new
+    # materials (a slider, a fit's trials) must not compute it again (~20 ms each)
+    from layerlux.profiles.hankel import _qfht_kernel
+    from layerlux.profiles.model import profile_grid
+
+    base = LayerStack((preset_layer("marble", 0.5), preset_layer("skin1")))
+    r = np.linspace(0.0, 10.0, 200)
+    reflectance(base, r)
+    misses = _qfht_kernel.cache_info().misses
+    grids = []
+    for f in np.linspace(0.6, 1.4, 7):
+        coat = base.layers[0]
+        stack = LayerStack((coat.replace(sigma_s_prime=coat.sigma_s_prime * f), base.layers[1]))
+        g = profile_grid(stack)
+        grids.append(g)
+        assert np.allclose(np.diff(np.log(g)), 0.004, rtol=1e-9, atol=0)
+        reflectance(stack, r)
+    assert {g.size for g in grids} == {grids[0].size}
+    assert len({round(float(g[-1]), 9) for g in grids}) > 1  # the materials do move the grid
+    assert _qfht_kernel.cache_info().misses == misses
