@@ -262,6 +262,7 @@ void main() {{
 _FS = """
 #version 430
 #define N_LIGHTS {n_lights}
+#define TONEMAP {tonemap}
 #define PI 3.14159265358979
 in vec3 v_pos;
 in vec3 v_normal;
@@ -277,6 +278,7 @@ uniform vec3 light_power[N_LIGHTS]; // W/mm^2, or W/sr
 uniform int has_env;
 uniform sampler2D env;
 uniform float env_lod;
+uniform float exposure;       // TONEMAP only
 out vec4 frag;
 {fresnel}
 float ggx_lambda(float cos_t, float a2) {{
@@ -322,7 +324,14 @@ void main() {{
             L += fresnel_from_air(cos_o, eta) * textureLod(env, env_uv(r), env_lod).rgb;
         }}
     }}
+#if TONEMAP
+    // the curve of tonemap(): clip(exposure L, 0, 1), then sRGB
+    vec3 x = clamp(L * exposure, 0.0, 1.0);
+    vec3 hi = 1.055 * pow(x, vec3(1.0 / 2.4)) - 0.055;
+    frag = vec4(mix(hi, 12.92 * x, vec3(lessThanEqual(x, vec3(0.0031308)))), 1.0);
+#else
     frag = vec4(L, 1.0);
+#endif
 }}
 """
 
@@ -460,12 +469,12 @@ class Renderer:
         self._width = (2 * ((n_stored + 1) // 2)) if half else n_stored  # coefficients per channel on the GPU
         diffuse = _DIFFUSE_GLSL.format(n_cells=n_cells, j0=j0, half=int(half))
         in_vs = self.dot_product == "vertex"
-        self.prog = self._keep(
-            ctx.program(
-                vertex_shader=_VS.format(n_lights=n_lights, dot_in_vs=int(in_vs), diffuse=diffuse if in_vs else ""),
-                fragment_shader=_FS.format(n_lights=n_lights, fresnel=_gl.GLSL_FRESNEL),
-            )
+        self._shader_sources = (
+            _VS.format(n_lights=n_lights, dot_in_vs=int(in_vs), diffuse=diffuse if in_vs else ""),
+            lambda tonemap: _FS.format(n_lights=n_lights, tonemap=int(tonemap), fresnel=_gl.GLSL_FRESNEL),
         )
+        self.prog = self._keep(ctx.program(vertex_shader=self._shader_sources[0],
+                                           fragment_shader=self._shader_sources[1](False)))  # fmt: skip
         on_cpu = self.dot_product == "cpu"
         self.dot_prog = None if (in_vs or on_cpu) else self._keep(ctx.compute_shader(_DOT_CS.format(diffuse=diffuse)))
 
@@ -527,8 +536,14 @@ class Renderer:
         self.fbo = self._keep(ctx.framebuffer(color_attachments=[self.color], depth_attachment=self.depth))
         if self.dot_prog is not None:
             self.dot_prog["n_vertices"].value = n
+        self._tm_prog = self._tm_vao = None  # the tone-mapping variant, made on first use
+        env = self.lighting.environment
+        if env is not None:
+            self._set_environment(env, moderngl)
+        self._set_light_uniforms(self.prog)
 
-        # lights for the specular term
+    def _set_light_uniforms(self, prog) -> None:
+        """The lights of the specular term and the environment's sampler, for a drawing program."""
         kinds, vecs, powers = [], [], []
         for light in self.lighting.lights:
             if isinstance(light, DirectionalLight):
@@ -539,15 +554,15 @@ class Renderer:
                 kinds.append(1)
                 vecs.append(light.position_mm)
                 powers.append(light.intensity)
-        self.prog["n_lights"].value = len(kinds)
+        prog["n_lights"].value = len(kinds)
         if kinds:
-            self.prog["light_kind"].write(np.array(kinds, dtype=np.int32).tobytes())
-            self.prog["light_vec"].write(np.array(vecs, dtype=np.float32).tobytes())
-            self.prog["light_power"].write(np.array(powers, dtype=np.float32).tobytes())
+            prog["light_kind"].write(np.array(kinds, dtype=np.int32).tobytes())
+            prog["light_vec"].write(np.array(vecs, dtype=np.float32).tobytes())
+            prog["light_power"].write(np.array(powers, dtype=np.float32).tobytes())
         env = self.lighting.environment
-        self.prog["has_env"].value = int(env is not None)
+        prog["has_env"].value = int(env is not None)
         if env is not None:
-            self._set_environment(env, moderngl)
+            prog["env"].value = 0
 
     def _set_environment(self, env: EnvironmentMap, moderngl) -> None:
         h, w, _ = env.radiance.shape
@@ -558,7 +573,6 @@ class Renderer:
         tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
         self.env_texture = tex
         self._env_w = w
-        self.prog["env"].value = 0
 
     # -- state -------------------------------------------------------------------------
     def set_camera(self, camera: Camera) -> None:
@@ -648,6 +662,32 @@ class Renderer:
     # -- drawing -----------------------------------------------------------------------
     def draw(self) -> None:
         """Render one frame into the framebuffer (waits until it is finished)."""
+        self._draw(self.prog, self.vao, self.fbo, (0, 0) + self.size, clear=True)
+        self.ctx.finish()
+
+    def draw_tonemapped(self, framebuffer, viewport, *, exposure: float) -> None:
+        """Render one frame straight into ``framebuffer`` (e.g. a window's
+        ``ctx.screen``) at ``viewport`` = (x, y, width, height), tone-mapped in
+        the fragment shader with the curve of :func:`tonemap` (exposure, clip,
+        sRGB), for display: no float picture is kept (:meth:`read` still
+        returns the last :meth:`draw`'s).  The framebuffer needs a depth
+        buffer, cleared in the viewport beforehand; the call returns without
+        waiting for the raster.  The viewport should have the render size's
+        aspect (the projection is the render size's)."""
+        e = float(exposure)
+        if not (math.isfinite(e) and e > 0):
+            raise ValueError(f"exposure must be a finite number > 0, got {exposure!r}")
+        if self._tm_prog is None:
+            vs, fs = self._shader_sources
+            self._tm_prog = self._keep(self.ctx.program(vertex_shader=vs, fragment_shader=fs(True)))
+            self._tm_vao = self._keep(self.ctx.vertex_array(
+                self._tm_prog, [(self.vbo, "3f 3f", "in_pos", "in_normal")], index_buffer=self.ibo,
+                index_element_size=4))  # fmt: skip
+            self._set_light_uniforms(self._tm_prog)
+        self._tm_prog["exposure"].value = e
+        self._draw(self._tm_prog, self._tm_vao, framebuffer, tuple(int(v) for v in viewport), clear=False)
+
+    def _draw(self, prog, vao, framebuffer, viewport, *, clear: bool) -> None:
         import moderngl
 
         if self._values is None:
@@ -659,25 +699,26 @@ class Renderer:
             self.ctx.memory_barrier(moderngl.SHADER_STORAGE_BARRIER_BIT)
             self._dot_stale = False
         w, h = self.size
-        self.fbo.use()
-        self.ctx.viewport = (0, 0, w, h)
-        self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        framebuffer.use()
+        self.ctx.viewport = viewport
+        if clear:
+            framebuffer.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.disable(moderngl.BLEND)
         if self._drawn.closed:
             self.ctx.enable(moderngl.CULL_FACE)  # a watertight surface never shows its back faces
         else:
             self.ctx.disable(moderngl.CULL_FACE)
         if self.lighting.environment is not None:
             self.env_texture.use(location=0)
-            self.prog["env_lod"].value = math.log2(max(self.roughness * self._env_w / (2.0 * math.pi), 1.0))
+            prog["env_lod"].value = math.log2(max(self.roughness * self._env_w / (2.0 * math.pi), 1.0))
         view = self.camera.view()
         proj = self.camera.projection(w / h, self.mesh)
-        self.prog["view_proj"].write(_gl.gl_matrix(proj @ view))
-        self.prog["cam_pos"].value = tuple(map(float, self.camera.origin))
-        self.prog["eta"].value = self.eta
-        self.prog["alpha"].value = self.roughness
-        self.vao.render(moderngl.TRIANGLES)
-        self.ctx.finish()
+        prog["view_proj"].write(_gl.gl_matrix(proj @ view))
+        prog["cam_pos"].value = tuple(map(float, self.camera.origin))
+        prog["eta"].value = self.eta
+        prog["alpha"].value = self.roughness
+        vao.render(moderngl.TRIANGLES)
 
     def read(self) -> np.ndarray:
         """The last frame, (h, w, 4) float32: linear radiance (W sr^-1 mm^-2) and coverage."""

@@ -270,7 +270,9 @@ def test_a_coarser_mesh_while_dragging_and_the_usual_one_at_rest(display, sphere
 
 
 def _drag_mesh_check(sphere_path) -> None:
+    import tempfile
     import time
+    from pathlib import Path
 
     from layerlux.editor.app import INTERACTIVE_S, EditorApp
     from layerlux.render import load_mesh
@@ -296,13 +298,30 @@ def _drag_mesh_check(sphere_path) -> None:
         app.frame()
         assert not app.interacting and app._shown is app.renderer
         assert np.array_equal(app.image(), edited)
-        # the drag frame shows the same material on the coarser mesh: close to the at-rest one
+        # the drag frame (drawn tone-mapped straight into the window) shows the same material on
+        # the coarser mesh: close to the at-rest one's PNG, compared in linear radiance
+        from layerlux.render import tonemap
+
         app.edit(st.SetLayerParam(0, "sigma_s_prime", (coat.sigma_s_prime * 1.5 + 1e-9).tolist()), raise_errors=True)
-        app.frame()
-        drag = np.frombuffer(app.renderer_drag.color.read(), np.float32).reshape(SIZE[1], SIZE[0], 4)[::-1]
-        both = (drag[..., 3] > 0) & (edited[..., 3] > 0)
-        rel = np.sqrt(np.mean((drag[both, :3] - edited[both, :3]) ** 2)) / np.sqrt(np.mean(edited[both, :3] ** 2))
+        shot = app.save_window(Path(tempfile.mkdtemp()) / "window.png")
+        assert app._shown is app.renderer_drag
+        x, y, vw, vh = app._view_rect()
+        assert (vw, vh) == SIZE
+        win = np.round(255 * _png(shot)[..., :3]).astype(np.uint8)
+        bh = win.shape[0]
+        drag8 = win[bh - y - vh : bh - y, x : x + vw]
+        rest8, _ = tonemap(edited, exposure=app.state.exposure)
+
+        def linear(c8):
+            c = c8 / 255.0
+            return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+        bg = np.round(255 * np.array([0.11, 0.11, 0.12])).astype(np.uint8)  # the window's clear colour
+        both = np.any(drag8 != bg, axis=2) & (edited[..., 3] > 0)
+        assert both.sum() > 0.3 * (edited[..., 3] > 0).sum()
+        d, e = linear(drag8[both]), linear(rest8[both])
+        rel = np.sqrt(np.mean((d - e) ** 2)) / np.sqrt(np.mean(e**2))
         # 200 of 1280 triangles on a 10 mm sphere at 160x120: the faceted silhouette and the
-        # interpolation over ~2.5x longer edges; measured 0.083, bound 0.2
+        # interpolation over ~2.5x longer edges, and 8-bit sRGB; measured 0.083, bound 0.2
         assert rel < 0.2, rel
     print("ok")

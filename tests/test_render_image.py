@@ -168,6 +168,43 @@ def test_default_dot_product_is_the_cpu_on_llvmpipe(scene, ctx):
         assert r.dot_product == ("cpu" if software else "compute")
 
 
+def test_tonemapped_draw_into_a_window_like_target_is_the_offline_png(scene, ctx):
+    # draw_tonemapped (the editor's drag frame, straight into a window) applies
+    # tonemap()'s curve in the fragment shader: at an offset viewport of a larger
+    # 8-bit target it must give the PNG of draw() + tonemap(), to the unorm8
+    # conversion's rounding (GL rounds to nearest like np.round, but float32
+    # shader arithmetic can sit on the other side of a half step): <= 1 level,
+    # and on at most 1% of the channels; outside the viewport nothing is touched
+    mesh, basis, transport, camera = scene
+    w, h = SIZE
+    with Renderer(mesh, transport, LIGHTS, size=SIZE, camera=camera, ctx=ctx) as r:
+        r.set_material(STACK, basis, roughness=0.3)
+        img = r.render()
+        png, exposure = tonemap(img)
+        color = ctx.texture((w + 30, h + 20), 4)
+        depth = ctx.depth_renderbuffer((w + 30, h + 20))
+        fbo = ctx.framebuffer([color], depth)
+        try:
+            fbo.clear(0.2, 0.4, 0.6, 1.0, depth=1.0)
+            r.draw_tonemapped(fbo, (10, 5, w, h), exposure=exposure)
+            ctx.finish()
+            got = np.frombuffer(fbo.read(components=3), np.uint8).reshape(h + 20, w + 30, 3)[::-1].astype(int)
+        finally:
+            for obj in (fbo, depth, color):
+                obj.release()
+        with pytest.raises(ValueError, match="exposure"):
+            r.draw_tonemapped(ctx.screen, (0, 0, w, h), exposure=0.0)
+    bg = np.round(np.array([0.2, 0.4, 0.6]) * 255).astype(int)
+    inside = got[15 : 15 + h, 10 : 10 + w]  # rows from the top: the viewport's y = 5 is from the bottom
+    cov = img[..., 3] > 0  # the same vertex shader and raster: the same coverage
+    diff = np.abs(inside - png.astype(int))[cov]
+    assert diff.max() <= 1 and np.mean(diff > 0) < 0.01, (diff.max(), np.mean(diff > 0))
+    assert np.all(inside[~cov] == bg)
+    outside = got.copy()
+    outside[15 : 15 + h, 10 : 10 + w] = bg
+    assert np.all(outside == bg)
+
+
 @pytest.mark.parametrize("dot", ["compute", "cpu"])
 def test_camera_only_redraw_reuses_the_radiance_and_is_right(scene, ctx, dot):
     # after set_camera alone the dot product is skipped; the frame must still be the

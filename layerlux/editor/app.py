@@ -451,6 +451,16 @@ class EditorApp:
             return self.renderer_drag
         return self.renderer
 
+    def _direct_renderer(self):
+        """The drag renderer, when this frame is a drag frame: drawn tone-mapped
+        straight into the window (:meth:`Renderer.draw_tonemapped`), which
+        saves llvmpipe the float picture's clear and the blit; None otherwise
+        (the at-rest picture, or no exposure chosen yet)."""
+        if self.renderer is None or self.state.exposure is None:
+            return None
+        r = self._active_renderer()
+        return r if r is self.renderer_drag else None
+
     def _upload(self, r) -> None:
         if self._values is not None and self._uploaded.get(id(r)) != self._material_version:
             values, eta, roughness = self._values
@@ -493,7 +503,13 @@ class EditorApp:
         self._poll_job()
         if self.busy:
             self.frames_during_job += 1
-        self.draw_scene()
+        direct = self._direct_renderer()
+        if direct is None:
+            self.draw_scene()
+        else:  # the drag frame: straight into the window below, no float picture
+            self._update_material()
+            self._upload(direct)
+            direct.set_camera(self.camera())
         t1 = time.perf_counter()
         ctx = self.ctx
         ctx.screen.use()
@@ -501,7 +517,13 @@ class EditorApp:
         ctx.viewport = (0, 0, bw, bh)
         ctx.scissor = None
         ctx.clear(0.11, 0.11, 0.12)
-        if self._shown is not None:
+        if direct is not None:
+            direct.draw_tonemapped(ctx.screen, self._view_rect(), exposure=self.state.exposure)
+            self._shown = direct
+            self._scene_dirty = False
+            self.timings["draw_ms"] = 1e3 * (time.perf_counter() - t1)  # submitted: the raster ends in the swap
+            ctx.viewport = (0, 0, bw, bh)
+        elif self._shown is not None:
             x, y, vw, vh = self._view_rect()
             ctx.viewport = (x, y, vw, vh)
             ctx.disable(self._mgl.DEPTH_TEST | self._mgl.CULL_FACE | self._mgl.BLEND)
@@ -518,6 +540,9 @@ class EditorApp:
         t3 = time.perf_counter()
         self.window.swap_buffers()
         now = time.perf_counter()
+        if direct is not None and self._edit_pending_since is not None:
+            self.edit_to_frame_ms = 1e3 * (now - self._edit_pending_since)
+            self._edit_pending_since = None
         self.timings.update(scene_ms=1e3 * (t1 - t0), blit_ms=1e3 * (t2 - t1), panel_ms=1e3 * (t3 - t2),
                             swap_ms=1e3 * (now - t3))  # fmt: skip
         self._frame_times.append(now - self._last_frame)
