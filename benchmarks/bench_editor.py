@@ -5,8 +5,10 @@ panel, the renderer in the window's context) shows the ~106k-vertex bunny of
 ``bench_precompute.py`` / ``bench_frame.py`` (156 mm, remeshed to 0.8 mm
 edges) in the two-layer sample material (0.5 mm marble-like coat over skin1)
 with 64 box functions at 800x600.  A slider moving continuously is simulated
-by an edit on every frame: the coat's sigma_s' swings by +-50 % (a sine over
-60 frames), so every frame really goes through the whole edit path
+by an edit on every frame: the coat's sigma_s' swings by +-50 % (a sine of
+period 60 phi = 97.1 frames, phi the golden ratio, so no value comes twice and
+nothing keyed by the material can be reused), so every frame really goes
+through the whole edit path
 
     profile R(r) on the basis's grid -> projection -> cell values -> upload
     -> draw (the per-vertex dot product in a compute pass + raster, finished)
@@ -93,11 +95,12 @@ def _slider_frames(app, coat, n: int) -> tuple[list, float]:
     """n frames with an edit on each (the coat's sigma_s' on a sine): per-frame timings, wall time."""
 
     def slider(k: int) -> list:
-        return (coat.sigma_s_prime * (1.0 + 0.5 * math.sin(2.0 * math.pi * k / 60.0))).tolist()
+        return (coat.sigma_s_prime * (1.0 + 0.5 * math.sin(2.0 * math.pi * k / (60.0 * 1.6180339887)))).tolist()
 
-    for k in range(5):  # warm-up: shader compilation, imgui's first frames
+    for k in range(-5, 0):  # warm-up: shader compilation, imgui's first frames
         app.edit(st.SetLayerParam(0, "sigma_s_prime", slider(k)), raise_errors=True)
         app.frame()
+    assert len({tuple(slider(k)) for k in range(-5, n)}) == n + 5  # a new material on every frame
     rows = []
     t_all = time.perf_counter()
     for k in range(n):

@@ -4,8 +4,10 @@ One frame after an edit = the profile R(r) of the new stack on the basis's
 fixed grid (profiles.reflectance) + projection onto the basis + cell values +
 upload + the per-vertex dot product + the draw (finished: glFinish), for the
 ~106k-vertex bunny (156 mm, 0.8 mm edges) of bench_precompute.py.  The
-material edit alternates the bottom layer's absorption (skin1 <-> 1.3x) so
-every frame really recomputes.  Baselines measured in the same run: the same
+material edit sets the bottom layer's absorption to a new value on every frame
+(skin1 times 1 to 1.3, never the same twice), so every frame really
+recomputes, as a slider being dragged does (and nothing keyed by the material
+can be reused).  Baselines measured in the same run: the same
 dot product in numpy on the CPU (float32 matmul over the stored cells), and
 the dot product in the vertex shader instead of the compute pass.
 
@@ -66,7 +68,6 @@ def main() -> None:
     a = ap.parse_args()
     stack = LayerStack.from_json(REPO / "sample_data" / "two_layer.json")
     coat, skin = stack.layers
-    edited = LayerStack((coat, skin.replace(sigma_a=skin.sigma_a * 1.3)))
     mesh = load_mesh(REPO / "sample_data" / "bunny.ply", size_mm=a.size_mm, edge_mm=a.edge_mm)
     basis = make_basis("box", choose_r_max(stack, 0.999, mesh.diameter_mm), 64)
     light = Lighting((DirectionalLight([0.216, -0.713, -0.667], 1.0),))
@@ -77,12 +78,18 @@ def main() -> None:
           f"{transport.n_cells - transport.first_pair_cell} cells stored per vertex and channel "
           f"(cells below {transport.first_pair_cell} hold only the vertex's own disc: closed form)")  # fmt: skip
     r = profile_grid_for(basis)
-    flip = [stack, edited]
     k = [0]
 
     def next_stack():
-        k[0] ^= 1
-        return flip[k[0]]
+        # a new material on every call: the fractional parts of k times the golden ratio never repeat
+        k[0] += 1
+        return LayerStack((coat, skin.replace(sigma_a=skin.sigma_a * (1.0 + 0.3 * ((k[0] * 0.6180339887) % 1.0)))))
+
+    view = [0]
+
+    def next_camera():
+        view[0] ^= 1
+        return cams[view[0]]
 
     t_profile = med(lambda: reflectance(next_stack(), r))
     R = reflectance(stack, r)
@@ -141,7 +148,7 @@ def main() -> None:
         rd.set_material(stack, basis)
         ref = rd.render()
         t_full = med(lambda: (rd.set_material(next_stack(), basis), rd.draw()))
-        t_full_cam = med(lambda: (rd.set_camera(cams[next_stack() is stack]), rd.draw()))
+        t_full_cam = med(lambda: (rd.set_camera(next_camera()), rd.draw()))
     print()
     print(f"display meshes (800x600; default budget for this size: {default_display_faces(size)} triangles); "
           f"image error against the full mesh's frame ({mesh.n_faces} triangles)")  # fmt: skip
@@ -157,7 +164,7 @@ def main() -> None:
             rd.set_material(stack, basis)
             img = rd.render()
             t_frame = med(lambda: (rd.set_material(next_stack(), basis), rd.draw()))
-            t_cam = med(lambda: (rd.set_camera(cams[next_stack() is stack]), rd.draw()))
+            t_cam = med(lambda: (rd.set_camera(next_camera()), rd.draw()))
         both = (img[..., 3] > 0) & (ref[..., 3] > 0)
         d = img[..., :3][both] - ref[..., :3][both]
         rmse = float(np.sqrt(np.mean(d**2)) / np.sqrt(np.mean(ref[..., :3][both] ** 2)))

@@ -69,6 +69,9 @@ void main() {
 """
 
 
+#: points per line of the panel's R(r) plot
+_PLOT_POINTS = 128
+
 #: seconds after the last edit of material or view during which the drag mesh is drawn
 INTERACTIVE_S = 0.25
 
@@ -947,11 +950,14 @@ class _PanelState:
             implot.setup_axes("r (mm)", "R(r) (1/mm^2)", af, af)
             implot.setup_axis_scale(implot.ImAxis_.y1, implot.Scale_.log10)
             floor = 1e-7 * float(np.max(res.R)) if np.max(res.R) > 0 else 1e-12  # seven decades: the tail, not the noise
-            x = np.array(r[1:], dtype=np.float64)
+            # at most _PLOT_POINTS points a line (the knot grid has 8 a cell): the plot is ~400 px
+            # wide, and on llvmpipe every segment's triangles cost raster time in every frame
+            keep = np.unique(np.linspace(1, len(r) - 1, min(_PLOT_POINTS, len(r) - 1)).round().astype(int))
+            x = np.array(r[keep], dtype=np.float64)
             for c, name in enumerate("RGB"):
                 col = imgui.ImVec4(*_CH_COLOURS[c])
                 implot.set_next_line_style(col, 2.0)
-                implot.plot_line(name, x, np.maximum(res.R[c, 1:], floor))
+                implot.plot_line(name, x, np.maximum(res.R[c, keep], floor))
                 implot.set_next_line_style(imgui.ImVec4(col.x, col.y, col.z, 0.45), 1.0)
                 # "##": not in the legend; the stairs are what the renderer draws with
                 implot.plot_stairs(
