@@ -227,47 +227,11 @@ void main() {{
 }}
 """
 
-_VS = """
-#version 430
-#define N_LIGHTS {n_lights}
-#define DOT_IN_VS {dot_in_vs}
-in vec3 in_pos;
-in vec3 in_normal;
-uniform mat4 view_proj;
-#if DOT_IN_VS
-{diffuse}
-#else
-layout(std430, binding = 2) readonly buffer Rad {{ vec4 rad[]; }};
-#endif
-layout(std430, binding = 6) readonly buffer Vis {{ float vis[]; }};       // [vertex][N_LIGHTS]
-out vec3 v_pos;
-out vec3 v_normal;
-out vec3 v_diffuse;
-out float v_vis[N_LIGHTS];
-
-void main() {{
-    int o = gl_VertexID;
-#if DOT_IN_VS
-    v_diffuse = diffuse_radiance(o);
-#else
-    v_diffuse = rad[o].rgb;
-#endif
-    for (int l = 0; l < N_LIGHTS; ++l) v_vis[l] = vis[o * N_LIGHTS + l];
-    v_pos = in_pos;
-    v_normal = in_normal;
-    gl_Position = view_proj * vec4(in_pos, 1.0);
-}}
-"""
-
-_FS = """
-#version 430
-#define N_LIGHTS {n_lights}
-#define TONEMAP {tonemap}
-#define PI 3.14159265358979
-in vec3 v_pos;
-in vec3 v_normal;
-in vec3 v_diffuse;
-in float v_vis[N_LIGHTS];
+# the surface's exitant radiance (the diffuse radiance through the exit Fresnel
+# term, the lights' GGX specular, the environment's reflection); in the fragment
+# shader per pixel, or for a preview (draw_tonemapped(vertex_shading=True)) in
+# the vertex shader per vertex
+_SHADE = """
 uniform vec3 cam_pos;
 uniform float eta;
 uniform float alpha;          // GGX roughness
@@ -278,8 +242,6 @@ uniform vec3 light_power[N_LIGHTS]; // W/mm^2, or W/sr
 uniform int has_env;
 uniform sampler2D env;
 uniform float env_lod;
-uniform float exposure;       // TONEMAP only
-out vec4 frag;
 {fresnel}
 float ggx_lambda(float cos_t, float a2) {{
     float c2 = max(cos_t * cos_t, 1e-8);
@@ -288,12 +250,11 @@ float ggx_lambda(float cos_t, float a2) {{
 vec2 env_uv(vec3 d) {{
     return vec2(atan(d.x, -d.z) / (2.0 * PI), acos(clamp(d.y, -1.0, 1.0)) / PI);
 }}
-void main() {{
-    vec3 n = normalize(v_normal);
-    vec3 v = normalize(cam_pos - v_pos);
+vec3 shade(vec3 pos, vec3 n, vec3 diffuse, float vis[N_LIGHTS]) {{
+    vec3 v = normalize(cam_pos - pos);
     // an interpolated normal can face slightly away at a silhouette
     float cos_o = max(dot(n, v), 1e-4);
-    vec3 L = (1.0 - fresnel_from_air(cos_o, eta)) * v_diffuse;
+    vec3 L = (1.0 - fresnel_from_air(cos_o, eta)) * diffuse;
     if (eta != 1.0) {{
         float a2 = alpha * alpha;
         for (int l = 0; l < n_lights; ++l) {{
@@ -303,7 +264,7 @@ void main() {{
                 wi = -light_vec[l];
                 E = light_power[l];
             }} else {{
-                vec3 d = light_vec[l] - v_pos;
+                vec3 d = light_vec[l] - pos;
                 float d2 = max(dot(d, d), 1e-12);
                 wi = d * inversesqrt(d2);
                 E = light_power[l] / d2;
@@ -317,13 +278,86 @@ void main() {{
             float G = 1.0 / (1.0 + ggx_lambda(cos_i, a2) + ggx_lambda(cos_o, a2));
             float F = fresnel_from_air(dot(h, v), eta);
             // f_s cos_i E = D G F / (4 cos_i cos_o) cos_i E
-            L += E * (v_vis[l] * D * G * F / (4.0 * cos_o));
+            L += E * (vis[l] * D * G * F / (4.0 * cos_o));
         }}
         if (has_env != 0) {{
             vec3 r = reflect(-v, n);
             L += fresnel_from_air(cos_o, eta) * textureLod(env, env_uv(r), env_lod).rgb;
         }}
     }}
+    return L;
+}}
+"""
+
+_VS = """
+#version 430
+#define N_LIGHTS {n_lights}
+#define DOT_IN_VS {dot_in_vs}
+#define SHADE_IN_VS {shade_in_vs}
+#define PI 3.14159265358979
+in vec3 in_pos;
+in vec3 in_normal;
+uniform mat4 view_proj;
+#if DOT_IN_VS
+{diffuse}
+#else
+layout(std430, binding = 2) readonly buffer Rad {{ vec4 rad[]; }};
+#endif
+layout(std430, binding = 6) readonly buffer Vis {{ float vis[]; }};       // [vertex][N_LIGHTS]
+#if SHADE_IN_VS
+{shade}
+out vec3 v_color;
+#else
+out vec3 v_pos;
+out vec3 v_normal;
+out vec3 v_diffuse;
+out float v_vis[N_LIGHTS];
+#endif
+
+void main() {{
+    int o = gl_VertexID;
+#if DOT_IN_VS
+    vec3 diffuse = diffuse_radiance(o);
+#else
+    vec3 diffuse = rad[o].rgb;
+#endif
+    float vis_o[N_LIGHTS];
+    for (int l = 0; l < N_LIGHTS; ++l) vis_o[l] = vis[o * N_LIGHTS + l];
+#if SHADE_IN_VS
+    v_color = shade(in_pos, normalize(in_normal), diffuse, vis_o);
+#else
+    v_diffuse = diffuse;
+    v_vis = vis_o;
+    v_pos = in_pos;
+    v_normal = in_normal;
+#endif
+    gl_Position = view_proj * vec4(in_pos, 1.0);
+}}
+"""
+
+_FS = """
+#version 430
+#define N_LIGHTS {n_lights}
+#define TONEMAP {tonemap}
+#define SHADE_IN_VS {shade_in_vs}
+#define PI 3.14159265358979
+#if SHADE_IN_VS
+in vec3 v_color;
+#else
+in vec3 v_pos;
+in vec3 v_normal;
+in vec3 v_diffuse;
+in float v_vis[N_LIGHTS];
+{shade}
+#endif
+uniform float exposure;       // TONEMAP only
+out vec4 frag;
+void main() {{
+#if SHADE_IN_VS
+    vec3 L = v_color;
+#else
+    vec3 L = shade(v_pos, normalize(v_normal), v_diffuse, v_vis);
+#endif
 #if TONEMAP
     // the curve of tonemap(): clip(exposure L, 0, 1), then sRGB
     vec3 x = clamp(L * exposure, 0.0, 1.0);
@@ -469,12 +503,18 @@ class Renderer:
         self._width = (2 * ((n_stored + 1) // 2)) if half else n_stored  # coefficients per channel on the GPU
         diffuse = _DIFFUSE_GLSL.format(n_cells=n_cells, j0=j0, half=int(half))
         in_vs = self.dot_product == "vertex"
-        self._shader_sources = (
-            _VS.format(n_lights=n_lights, dot_in_vs=int(in_vs), diffuse=diffuse if in_vs else ""),
-            lambda tonemap: _FS.format(n_lights=n_lights, tonemap=int(tonemap), fresnel=_gl.GLSL_FRESNEL),
-        )
-        self.prog = self._keep(ctx.program(vertex_shader=self._shader_sources[0],
-                                           fragment_shader=self._shader_sources[1](False)))  # fmt: skip
+        shade = _SHADE.format(fresnel=_gl.GLSL_FRESNEL)
+
+        def sources(tonemap: bool, in_vertex: bool) -> tuple[str, str]:
+            vs = _VS.format(n_lights=n_lights, dot_in_vs=int(in_vs), diffuse=diffuse if in_vs else "",
+                            shade_in_vs=int(in_vertex), shade=shade if in_vertex else "")  # fmt: skip
+            fs = _FS.format(n_lights=n_lights, tonemap=int(tonemap), shade_in_vs=int(in_vertex),
+                            shade="" if in_vertex else shade)  # fmt: skip
+            return vs, fs
+
+        self._sources = sources
+        vs, fs = sources(False, False)
+        self.prog = self._keep(ctx.program(vertex_shader=vs, fragment_shader=fs))
         on_cpu = self.dot_product == "cpu"
         self.dot_prog = None if (in_vs or on_cpu) else self._keep(ctx.compute_shader(_DOT_CS.format(diffuse=diffuse)))
 
@@ -536,7 +576,7 @@ class Renderer:
         self.fbo = self._keep(ctx.framebuffer(color_attachments=[self.color], depth_attachment=self.depth))
         if self.dot_prog is not None:
             self.dot_prog["n_vertices"].value = n
-        self._tm_prog = self._tm_vao = None  # the tone-mapping variant, made on first use
+        self._tm_programs: dict = {}  # vertex_shading -> (program, vao) of draw_tonemapped, made on first use
         env = self.lighting.environment
         if env is not None:
             self._set_environment(env, moderngl)
@@ -665,7 +705,7 @@ class Renderer:
         self._draw(self.prog, self.vao, self.fbo, (0, 0) + self.size, clear=True)
         self.ctx.finish()
 
-    def draw_tonemapped(self, framebuffer, viewport, *, exposure: float) -> None:
+    def draw_tonemapped(self, framebuffer, viewport, *, exposure: float, vertex_shading: bool = False) -> None:
         """Render one frame straight into ``framebuffer`` (e.g. a window's
         ``ctx.screen``) at ``viewport`` = (x, y, width, height), tone-mapped in
         the fragment shader with the curve of :func:`tonemap` (exposure, clip,
@@ -673,19 +713,28 @@ class Renderer:
         returns the last :meth:`draw`'s).  The framebuffer needs a depth
         buffer, cleared in the viewport beforehand; the call returns without
         waiting for the raster.  The viewport should have the render size's
-        aspect (the projection is the render size's)."""
+        aspect (the projection is the render size's).
+
+        ``vertex_shading``: a preview, cheaper per pixel: the exit Fresnel
+        term, the lights' specular and the environment's reflection are
+        evaluated at the vertices and interpolated over each triangle
+        (Gouraud) instead of per pixel, so a highlight narrower than a
+        triangle is smeared or missed; the diffuse radiance is per vertex
+        either way."""
         e = float(exposure)
         if not (math.isfinite(e) and e > 0):
             raise ValueError(f"exposure must be a finite number > 0, got {exposure!r}")
-        if self._tm_prog is None:
-            vs, fs = self._shader_sources
-            self._tm_prog = self._keep(self.ctx.program(vertex_shader=vs, fragment_shader=fs(True)))
-            self._tm_vao = self._keep(self.ctx.vertex_array(
-                self._tm_prog, [(self.vbo, "3f 3f", "in_pos", "in_normal")], index_buffer=self.ibo,
-                index_element_size=4))  # fmt: skip
-            self._set_light_uniforms(self._tm_prog)
-        self._tm_prog["exposure"].value = e
-        self._draw(self._tm_prog, self._tm_vao, framebuffer, tuple(int(v) for v in viewport), clear=False)
+        key = bool(vertex_shading)
+        if key not in self._tm_programs:
+            vs, fs = self._sources(True, key)
+            prog = self._keep(self.ctx.program(vertex_shader=vs, fragment_shader=fs))
+            vao = self._keep(self.ctx.vertex_array(
+                prog, [(self.vbo, "3f 3f", "in_pos", "in_normal")], index_buffer=self.ibo, index_element_size=4))  # fmt: skip
+            self._set_light_uniforms(prog)
+            self._tm_programs[key] = (prog, vao)
+        prog, vao = self._tm_programs[key]
+        prog["exposure"].value = e
+        self._draw(prog, vao, framebuffer, tuple(int(v) for v in viewport), clear=False)
 
     def _draw(self, prog, vao, framebuffer, viewport, *, clear: bool) -> None:
         import moderngl

@@ -186,8 +186,9 @@ def test_bad_script_fails_before_any_window(sphere_ply, tmp_path):
     assert not (tmp_path / "a.png").exists()
 
 
-@pytest.mark.parametrize("option, value", [("--drag-faces", "few"), ("--drag-faces", "2"), ("--display-faces", "lots")])
-def test_bad_triangle_budgets_fail_before_any_window(sphere_ply, tmp_path, option, value):
+@pytest.mark.parametrize("option, value", [("--drag-faces", "few"), ("--drag-faces", "2"), ("--display-faces", "lots"),
+                                           ("--drag-shading", "flat")])  # fmt: skip
+def test_bad_drag_options_fail_before_any_window(sphere_ply, tmp_path, option, value):
     env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}  # rejected before a window is asked for
     r = _edit([sphere_ply, option, value, *ARGS], env=env, cwd=tmp_path)
     assert r.returncode == 2
@@ -322,6 +323,7 @@ def _drag_mesh_check(sphere_path) -> None:
         d, e = linear(drag8[both]), linear(rest8[both])
         rel = np.sqrt(np.mean((d - e) ** 2)) / np.sqrt(np.mean(e**2))
         # 200 of 1280 triangles on a 10 mm sphere at 160x120: the faceted silhouette and the
-        # interpolation over ~2.5x longer edges, and 8-bit sRGB; measured 0.083, bound 0.2
+        # interpolation over ~2.5x longer edges, the shading at the vertices (drag_shading "vertex")
+        # and 8-bit sRGB; measured 0.108 (0.083 shaded per pixel), bound 0.2
         assert rel < 0.2, rel
     print("ok")

@@ -205,6 +205,47 @@ def test_tonemapped_draw_into_a_window_like_target_is_the_offline_png(scene, ctx
     assert np.all(outside == bg)
 
 
+def _tonemapped(r, ctx, exposure, **kw):
+    w, h = SIZE
+    color, depth = ctx.texture((w, h), 4), ctx.depth_renderbuffer((w, h))
+    fbo = ctx.framebuffer([color], depth)
+    try:
+        fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
+        r.draw_tonemapped(fbo, (0, 0, w, h), exposure=exposure, **kw)
+        ctx.finish()
+        return np.frombuffer(fbo.read(components=3), np.uint8).reshape(h, w, 3)[::-1].astype(int)
+    finally:
+        for obj in (fbo, depth, color):
+            obj.release()
+
+
+def test_vertex_shading_preview(scene, ctx):
+    # vertex_shading moves the exit Fresnel term and the specular to the vertices.
+    # With eta = 1 there is neither (no interface), so both variants interpolate the
+    # same diffuse radiance and must agree to the 8-bit rounding; with eta = 1.4 they
+    # must differ (the variant is really used) but stay close: the Gouraud error of
+    # the Fresnel factor and of highlights on 1.2 mm triangles (measured 2.4% RMSE, bound 5%)
+    mesh, basis, transport, camera = scene
+    with Renderer(mesh, transport, LIGHTS, size=SIZE, camera=camera, ctx=ctx) as r:
+        matched = LayerStack(tuple(layer.replace(eta=1.0) for layer in STACK.layers))
+        r.set_material(matched, basis, roughness=0.3)
+        _, e = tonemap(r.render())
+        a, b = _tonemapped(r, ctx, e), _tonemapped(r, ctx, e, vertex_shading=True)
+        assert np.abs(a - b).max() <= 1
+        r.set_material(STACK, basis, roughness=0.3)
+        _, e = tonemap(r.render())
+        a, b = _tonemapped(r, ctx, e), _tonemapped(r, ctx, e, vertex_shading=True)
+    assert np.abs(a - b).max() > 2
+
+    def linear(c8):
+        c = c8 / 255.0
+        return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+    la, lb = linear(a), linear(b)
+    rel = np.sqrt(np.mean((la - lb) ** 2)) / np.sqrt(np.mean(la**2))
+    assert rel < 0.05, rel
+
+
 @pytest.mark.parametrize("dot", ["compute", "cpu"])
 def test_camera_only_redraw_reuses_the_radiance_and_is_right(scene, ctx, dot):
     # after set_camera alone the dot product is skipped; the frame must still be the

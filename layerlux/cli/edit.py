@@ -42,6 +42,9 @@ def register(sub) -> None:
     p.add_argument("--drag-faces", default="auto", metavar="auto|off|N",
                    help="triangles drawn while a slider or the view is being dragged (default auto: a quarter of "
                    "those drawn at rest); the picture at rest, screenshots and EXRs use the usual ones")
+    p.add_argument("--drag-shading", choices=("vertex", "pixel"), default="vertex",
+                   help="while dragging, shade the surface (Fresnel, highlights, reflections) at the vertices, "
+                   "interpolated (default: cheaper on a software renderer), or per pixel as at rest")
     p.add_argument("--no-vsync", action="store_true", help="do not wait for the display between frames (always off with --script)")
     p.set_defaults(func=run)
 
@@ -108,7 +111,7 @@ def run(args) -> int:
     with EditorApp(
         mesh, state, size=size, fov_deg=args.fov, precision=args.precision, cache=cache,
         shadows=not args.no_shadows, vsync=not (args.no_vsync or steps is not None), display_faces=budget,
-        dot_product=args.dot_product, drag_faces=_drag_budget(drag, budget, mesh),
+        dot_product=args.dot_product, drag_faces=_drag_budget(drag, budget, mesh), drag_shading=args.drag_shading,
     ) as app:  # fmt: skip
         if steps is None:
             app.run()

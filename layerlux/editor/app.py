@@ -167,6 +167,12 @@ class EditorApp:
         even coarser display mesh of at most this many triangles, and the
         usual one as soon as the changes stop.  Screenshots and EXRs always
         come from the usual one.  None (the default): no coarser mesh.
+    drag_shading : {"vertex", "pixel"}
+        How the drag mesh's frames shade the surface (the exit Fresnel term,
+        the specular highlights, the environment's reflection): at its
+        vertices, interpolated over the triangles (the default: on llvmpipe
+        ~4.7 ms a frame less on the 106k-vertex bunny, a highlight narrower
+        than a triangle smeared), or per pixel as at rest.
     """
 
     def __init__(
@@ -184,6 +190,7 @@ class EditorApp:
         display_faces: int | None = None,
         dot_product: str = "auto",
         drag_faces: int | None = None,
+        drag_shading: str = "vertex",
     ):
         import moderngl
 
@@ -199,6 +206,9 @@ class EditorApp:
         if dot_product not in ("auto", "cpu", "compute", "vertex"):
             raise ValueError(f"dot_product must be 'auto', 'cpu', 'compute' or 'vertex', got {dot_product!r}")
         self.dot_product = dot_product
+        if drag_shading not in ("vertex", "pixel"):
+            raise ValueError(f"drag_shading must be 'vertex' or 'pixel', got {drag_shading!r}")
+        self.drag_shading = drag_shading
         self.display = None
         if display_faces is not None and int(display_faces) < mesh.n_faces:
             from layerlux.render import display_mesh
@@ -521,7 +531,8 @@ class EditorApp:
         ctx.scissor = None
         ctx.clear(0.11, 0.11, 0.12)
         if direct is not None:
-            direct.draw_tonemapped(ctx.screen, self._view_rect(), exposure=self.state.exposure)
+            direct.draw_tonemapped(ctx.screen, self._view_rect(), exposure=self.state.exposure,
+                                   vertex_shading=self.drag_shading == "vertex")  # fmt: skip
             self._shown = direct
             self._scene_dirty = False
             self.timings["draw_ms"] = 1e3 * (time.perf_counter() - t1)  # submitted: the raster ends in the swap
