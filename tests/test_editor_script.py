@@ -317,7 +317,7 @@ def _drag_mesh_check(sphere_path) -> None:
             c = c8 / 255.0
             return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
-        bg = np.round(255 * np.array([0.11, 0.11, 0.12])).astype(np.uint8)  # the window's clear colour
+        bg = np.round(255 * np.array(app.background)).astype(np.uint8)  # the window's clear colour
         both = np.any(drag8 != bg, axis=2) & (edited[..., 3] > 0)
         assert both.sum() > 0.3 * (edited[..., 3] > 0).sum()
         d, e = linear(drag8[both]), linear(rest8[both])

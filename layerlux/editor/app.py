@@ -256,6 +256,14 @@ class EditorApp:
         implot.create_context()
         imgui.get_io().set_ini_filename("")  # no imgui.ini beside the user's files
         self._gui = ImguiRenderer(self.window)
+        # The window is cleared to the panel's colour and imgui draws no window background,
+        # nor ImPlot a frame or plot background: on llvmpipe those blended rectangles filled
+        # ~1.4 ms a frame, the clear is paid anyway.
+        bg = imgui.get_style().color_(imgui.Col_.window_bg)
+        self.background = (bg.x, bg.y, bg.z)
+        clear = imgui.ImVec4(0.0, 0.0, 0.0, 0.0)
+        for col in (implot.Col_.frame_bg, implot.Col_.plot_bg):
+            implot.get_style().set_color_(col, clear)
         self._blit_prog = self.ctx.program(vertex_shader=_BLIT_VS, fragment_shader=_BLIT_FS)
         self._blit_vao = self.ctx.vertex_array(self._blit_prog, [])
         self._wire_events()
@@ -529,7 +537,7 @@ class EditorApp:
         bw, bh = self.window.buffer_size
         ctx.viewport = (0, 0, bw, bh)
         ctx.scissor = None
-        ctx.clear(0.11, 0.11, 0.12)
+        ctx.clear(*self.background)
         if direct is not None:
             direct.draw_tonemapped(ctx.screen, self._view_rect(), exposure=self.state.exposure,
                                    vertex_shading=self.drag_shading == "vertex")  # fmt: skip
@@ -733,7 +741,8 @@ class EditorApp:
         imgui.new_frame()
         imgui.set_next_window_pos(imgui.ImVec2(0, 0))
         imgui.set_next_window_size(imgui.ImVec2(PANEL_WIDTH, float(bh)))
-        flags = imgui.WindowFlags_.no_move | imgui.WindowFlags_.no_resize | imgui.WindowFlags_.no_collapse
+        flags = (imgui.WindowFlags_.no_move | imgui.WindowFlags_.no_resize | imgui.WindowFlags_.no_collapse
+                 | imgui.WindowFlags_.no_background)  # fmt: skip
         imgui.begin("layerlux material editor", None, flags)
         self._ui.draw()
         imgui.end()
