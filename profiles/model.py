@@ -179,11 +179,12 @@ def grid_profiles(stack: LayerStack, r_mm=None, *, method: str = "qfht", layer_m
         return r_grid, R, np.zeros_like(R)
     plan = HankelPlan(r_grid, method=method)
     total = add_all(_layer_transforms(eff, plan.k, layer_model))
-    R = plan.inverse(total.R_down)
-    T = plan.inverse(total.T_down) if not eff[-1][0].semi_infinite else np.zeros_like(R)
-    R, lost_R = _clip_negative(r_grid, R)
-    T, lost_T = _clip_negative(r_grid, T)
-    lost = max(lost_R, lost_T)
+    R, lost = _clip_negative(r_grid, plan.inverse(total.R_down))
+    if eff[-1][0].semi_infinite:  # nothing comes out of the bottom
+        T = np.zeros_like(R)
+    else:
+        T, lost_T = _clip_negative(r_grid, plan.inverse(total.T_down))
+        lost = max(lost, lost_T)
     if lost > NEGATIVE_LOBE_WARN:
         warnings.warn(
             f"the diffusion profile of {stack.label} is negative over part of its range "

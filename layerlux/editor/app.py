@@ -295,6 +295,7 @@ class EditorApp:
         self._captured = np.ones(3)
         self._window_shot = None
         self._drag = None
+        self._gl_clear = None  # _raw_clear(), made on the first frame (False: not available)
         self._ui = _PanelState(self)
         self.start_precompute()
 
@@ -537,7 +538,7 @@ class EditorApp:
         bw, bh = self.window.buffer_size
         ctx.viewport = (0, 0, bw, bh)
         ctx.scissor = None
-        ctx.clear(*self.background)
+        self._clear_window()
         if direct is not None:
             direct.draw_tonemapped(ctx.screen, self._view_rect(), exposure=self.state.exposure,
                                    vertex_shading=self.drag_shading == "vertex")  # fmt: skip
@@ -571,6 +572,21 @@ class EditorApp:
         del self._frame_times[:-60]
         self._last_frame = now
         self.frames += 1
+
+    def _clear_window(self) -> None:
+        """Clear the bound window (colour, depth and stencil) to the background.
+
+        moderngl's clear leaves the stencil out, and on llvmpipe a depth clear
+        that must keep the stencil of the packed depth-stencil buffer is a
+        read-modify-write: 1.4 ms against 0.6 ms for all three at once at
+        1220x860.  So it is glClear itself, through GLFW (moderngl's clear
+        if the driver gives no entry points)."""
+        if self._gl_clear is None:
+            self._gl_clear = _raw_clear() or False
+        if self._gl_clear:
+            self._gl_clear(*self.background)
+        else:
+            self.ctx.clear(*self.background)
 
     @property
     def fps(self) -> float:
@@ -748,6 +764,33 @@ class EditorApp:
         imgui.end()
         imgui.render()
         self._gui.render(imgui.get_draw_data())
+
+
+def _raw_clear():
+    """A function clearing colour, depth and stencil of the current GLFW
+    context's bound framebuffer with glClear (scissor and masks as they are),
+    or None if GLFW gives no entry point for one of the calls."""
+    import ctypes
+
+    import glfw
+
+    names = ("glClearColor", "glClearDepth", "glClearStencil", "glClear")
+    ptrs = [glfw.get_proc_address(n) for n in names]
+    if not all(ptrs):
+        return None
+    clear_color = ctypes.CFUNCTYPE(None, *(ctypes.c_float,) * 4)(ptrs[0])
+    clear_depth = ctypes.CFUNCTYPE(None, ctypes.c_double)(ptrs[1])
+    clear_stencil = ctypes.CFUNCTYPE(None, ctypes.c_int)(ptrs[2])
+    gl_clear = ctypes.CFUNCTYPE(None, ctypes.c_uint)(ptrs[3])
+    bits = 0x4000 | 0x100 | 0x400  # GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT | GL_STENCIL_BUFFER_BIT
+
+    def clear(r: float, g: float, b: float) -> None:
+        clear_color(r, g, b, 1.0)
+        clear_depth(1.0)
+        clear_stencil(0)
+        gl_clear(bits)
+
+    return clear
 
 
 def _check_suffix(path, suffixes, what) -> Path:
