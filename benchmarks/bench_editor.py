@@ -20,8 +20,12 @@ triangle per 10 pixels of the picture, a decimation onto a subset of the
 vertices whose radiance is unchanged), a quarter of that while edits keep
 coming (``--drag-faces auto``; the at-rest mesh again INTERACTIVE_S after the
 last edit), and does the dot product on the CPU on llvmpipe
-(``Renderer(dot_product="auto")``).  Baselines, measured in the same run:
+(``Renderer(dot_product="auto")``).  The drag frame is drawn tone-mapped
+straight into the window, shaded at its vertices (``--drag-shading vertex``);
+its image error against the at-rest frame is reported.  Baselines, measured
+in the same run:
 
+* the drag frame shaded per pixel (``drag_shading="pixel"``);
 * the same edits without the drag mesh (``drag_faces=None``);
 * the same edits in an editor drawing the full mesh (``display_faces=None``);
 * recomputing the transports for each edit (what a renderer without the
@@ -92,23 +96,74 @@ def main() -> None:
 
 
 def _slider_frames(app, coat, n: int) -> tuple[list, float]:
-    """n frames with an edit on each (the coat's sigma_s' on a sine): per-frame timings, wall time."""
+    """n frames with an edit on each (the coat's sigma_s' on a sine): per-frame timings, wall time.
+
+    The edit is made where a dragged imgui slider makes it, inside the panel's
+    widgets (after them here), so the frame after it shows it."""
 
     def slider(k: int) -> list:
         return (coat.sigma_s_prime * (1.0 + 0.5 * math.sin(2.0 * math.pi * k / (60.0 * 1.6180339887)))).tolist()
 
-    for k in range(-5, 0):  # warm-up: shader compilation, imgui's first frames
-        app.edit(st.SetLayerParam(0, "sigma_s_prime", slider(k)), raise_errors=True)
-        app.frame()
     assert len({tuple(slider(k)) for k in range(-5, n)}) == n + 5  # a new material on every frame
-    rows = []
-    t_all = time.perf_counter()
-    for k in range(n):
-        t = time.perf_counter()
-        app.edit(st.SetLayerParam(0, "sigma_s_prime", slider(k)), raise_errors=True)
-        app.frame()
-        rows.append(dict(app.timings, frame_ms=1e3 * (time.perf_counter() - t)))
-    return rows, time.perf_counter() - t_all
+    widgets = app._ui.draw
+    k = [-5]
+
+    def widgets_and_slider():
+        widgets()
+        app.edit(st.SetLayerParam(0, "sigma_s_prime", slider(k[0])), raise_errors=True)
+        k[0] += 1
+
+    app._ui.draw = widgets_and_slider
+    try:
+        for _ in range(5):  # warm-up: shader compilation, imgui's first frames
+            app.frame()
+        rows = []
+        t_all = time.perf_counter()
+        for _ in range(n):
+            t = time.perf_counter()
+            app.frame()
+            rows.append(dict(app.timings, frame_ms=1e3 * (time.perf_counter() - t)))
+        t_all = time.perf_counter() - t_all
+    finally:
+        app._ui.draw = widgets
+    return rows, t_all
+
+
+def _srgb_to_linear(c8: np.ndarray) -> np.ndarray:
+    c = c8 / 255.0
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def _drag_frame_error(app, *, vertex_shading: bool) -> tuple[float, float]:
+    """The drag renderer's picture (drawn as in the window, into an 8-bit
+    target) against the at-rest PNG of the same state: relative RMSE of the
+    linear radiance over the pixels both cover, and the 95th percentile of the
+    relative luminance error over the lit ones (> 5% of the brightest)."""
+    from layerlux.render import tonemap
+
+    rest = app.image()
+    rest8, _ = tonemap(rest, exposure=app.state.exposure)
+    r, ctx = app.renderer_drag, app.ctx
+    w, h = app.size
+    color, depth = ctx.texture((w, h), 4), ctx.depth_renderbuffer((w, h))
+    fbo = ctx.framebuffer([color], depth)
+    try:
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        app._upload(r)
+        r.set_camera(app.camera())
+        r.draw_tonemapped(fbo, (0, 0, w, h), exposure=app.state.exposure, vertex_shading=vertex_shading)
+        ctx.finish()
+        drag8 = np.frombuffer(fbo.read(components=4), np.uint8).reshape(h, w, 4)[::-1]
+    finally:
+        for obj in (fbo, depth, color):
+            obj.release()
+    both = (rest[..., 3] > 0) & (drag8[..., 3] > 0)
+    d, e = _srgb_to_linear(drag8[both][:, :3]), _srgb_to_linear(rest8[both])
+    rmse = float(np.sqrt(np.mean((d - e) ** 2)) / np.sqrt(np.mean(e**2)))
+    lum = np.array([0.2126, 0.7152, 0.0722])
+    ld, le = d @ lum, e @ lum
+    lit = le > 0.05 * le.max()
+    return rmse, float(np.percentile(np.abs(ld[lit] - le[lit]) / le[lit], 95))
 
 
 def _run(a, w: int, h: int) -> None:
@@ -144,6 +199,7 @@ def _run(a, w: int, h: int) -> None:
         computed = "from the cache" not in app.transport_status
         rows, t_all = _slider_frames(app, coat, a.frames)
         drag_shown = app._shown is app.renderer_drag
+        app_drag_shading = app.drag_shading
         # the slider stops: the next frame after INTERACTIVE_S is the at-rest picture
         from layerlux.editor.app import INTERACTIVE_S
 
@@ -152,6 +208,11 @@ def _run(a, w: int, h: int) -> None:
         app.frame()
         t_refine = 1e3 * (time.perf_counter() - t)
         refined = app._shown is app.renderer
+        errors = {shading: _drag_frame_error(app, vertex_shading=shading == "vertex") for shading in ("vertex", "pixel")}
+    with EditorApp(mesh, state, size=(w, h), vsync=False, cache=cache, title="bench_editor pixel", display_faces=budget,
+                   drag_faces=drag_budget, drag_shading="pixel") as app:  # fmt: skip
+        app.wait_precompute()
+        pixel, _ = _slider_frames(app, coat, a.baseline_frames)
     with EditorApp(mesh, state, size=(w, h), vsync=False, cache=cache, title="bench_editor rest", display_faces=budget) as app:
         app.wait_precompute()
         rest, _ = _slider_frames(app, coat, a.baseline_frames)
@@ -167,26 +228,39 @@ def _run(a, w: int, h: int) -> None:
     print(f"slider moving, {a.frames} frames (an edit on every frame):")
     print(f"  median frame {frame:.1f} ms = {1e3 / frame:.1f} fps (mean over the run {a.frames / t_all:.1f} fps; target 60)")
     print("  per frame, medians:")
-    print(f"    edit path       {m('edit_ms'):7.2f} ms  (profile {m('profile_ms'):.2f} + projection "
+    print(f"    edit path          {m('edit_ms'):7.2f} ms  (profile {m('profile_ms'):.2f} + projection "
           f"{m('projection_ms'):.2f} + upload {m('upload_ms'):.2f}, the CPU dot product included on llvmpipe)")  # fmt: skip
-    print(f"    scene draw      {m('draw_ms'):7.2f} ms  (raster, finished)")
-    print(f"    scene total     {m('scene_ms'):7.2f} ms  (edit path + draw + captured-energy check)")
-    print(f"    blit to window  {m('blit_ms'):7.2f} ms")
-    print(f"    imgui panel     {m('panel_ms'):7.2f} ms  (widgets, R(r) plot, imgui draw)")
-    print(f"    swap + events   {m('swap_ms'):7.2f} ms  (presenting the window through Xvfb)")
+    print(f"      of which waited  {m('edit_wait_ms'):7.2f} ms  (profile and projection run on a worker thread "
+          f"during the previous frame's swap)")  # fmt: skip
+    print(f"    scene total        {m('scene_ms'):7.2f} ms  (waiting for the edit path, the upload)")
+    print(f"    clear + drag frame {m('compose_ms'):7.2f} ms  (the window's clear; the drag frame drawn "
+          f"{app_drag_shading}-shaded straight into it, submitted: vertex work and binning)")  # fmt: skip
+    print(f"    imgui panel        {m('panel_ms'):7.2f} ms  (widgets, R(r) plot, imgui draw submitted)")
+    print(f"    swap + events      {m('swap_ms'):7.2f} ms  (llvmpipe's raster of the frame and the panel, "
+          f"presenting through Xvfb)")  # fmt: skip
     print(f"  frames drawn with the drag mesh: {'yes' if drag_shown else 'NO'}; the at-rest frame after the slider "
           f"stopped: {t_refine:.1f} ms ({'at-rest mesh' if refined else 'NOT the at-rest mesh'})")  # fmt: skip
+    print("  the drag frame against the at-rest frame (same material and view; linear radiance from the 8-bit "
+          "pictures, over the pixels both cover):")  # fmt: skip
+    for shading, (rmse, p95) in errors.items():
+        print(f"    {shading}-shaded: relative RMSE {100 * rmse:.1f}%, p95 luminance error {100 * p95:.1f}% (lit pixels)")
+    pframe = m("frame_ms", pixel)
+    print()
+    print(f"baseline, the drag frame shaded per pixel (drag_shading='pixel'), {a.baseline_frames} frames:")
+    print(f"  median frame {pframe:.1f} ms = {1e3 / pframe:.1f} fps; clear + drag frame {m('compose_ms', pixel):.1f} ms, "
+          f"swap {m('swap_ms', pixel):.1f} ms")  # fmt: skip
+    print(f"  ratio pixel-shaded frame / editor frame = {pframe / frame:.2f}")
     rframe = m("frame_ms", rest)
     print()
     print(f"baseline, no drag mesh (the at-rest mesh on every frame), {a.baseline_frames} frames:")
     print(f"  median frame {rframe:.1f} ms = {1e3 / rframe:.1f} fps; edit path {m('edit_ms', rest):.1f} ms, "
-          f"draw {m('draw_ms', rest):.1f} ms, swap {m('swap_ms', rest):.1f} ms")  # fmt: skip
+          f"at-rest draw {m('draw_ms', rest):.1f} ms (raster, finished), swap {m('swap_ms', rest):.1f} ms")  # fmt: skip
     print(f"  ratio no-drag-mesh frame / editor frame = {rframe / frame:.2f}")
     bframe = m("frame_ms", base)
     print()
     print(f"baseline, the full mesh drawn ({mesh.n_faces} triangles), {a.baseline_frames} frames:")
     print(f"  median frame {bframe:.1f} ms = {1e3 / bframe:.1f} fps; edit path {m('edit_ms', base):.1f} ms, "
-          f"draw {m('draw_ms', base):.1f} ms, swap {m('swap_ms', base):.1f} ms")  # fmt: skip
+          f"at-rest draw {m('draw_ms', base):.1f} ms (raster, finished), swap {m('swap_ms', base):.1f} ms")  # fmt: skip
     print(f"  ratio baseline frame / editor frame = {bframe / frame:.2f}")
     if computed:
         print(f"baseline, recomputing the transports per edit: {t_pre:.1f} s = {1e3 * t_pre / frame:.0f} x the editor's frame")

@@ -327,3 +327,60 @@ def _drag_mesh_check(sphere_path) -> None:
         # and 8-bit sRGB; measured 0.108 (0.083 shaded per pixel), bound 0.2
         assert rel < 0.2, rel
     print("ok")
+
+
+def test_an_edit_from_the_panel_is_computed_during_the_swap(display, sphere_ply):
+    """An edit made while the panel is drawn (where a dragged slider makes it)
+    has its profile computed on the worker thread during the swap; the next
+    frame must show exactly what the synchronous path computes, and an edit
+    that replaces it before that frame must win."""
+    code = f"import test_editor_script as t; t._edit_ahead_check({str(sphere_ply)!r})"
+    r = subprocess.run([sys.executable, "-W", "error", "-c", code], cwd=os.path.dirname(__file__),
+                       env=display.env(), capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.stdout.strip() == "ok"
+
+
+def _edit_ahead_check(sphere_path) -> None:
+    from layerlux.editor.app import EditorApp
+    from layerlux.render import load_mesh
+
+    mesh = load_mesh(sphere_path)
+    state = st.EditorState(basis=st.BasisSpec("box", 16))
+    with EditorApp(mesh, state, size=SIZE, vsync=False, cache=None) as app:
+        app.wait_precompute(timeout_s=60)
+        app.frame()
+        coat = app.state.stack.layers[0]
+        widgets = app._ui.draw
+        edits = iter([1.3, 0.7])
+
+        def widgets_and_slider():
+            widgets()
+            f = next(edits, None)
+            if f is not None:
+                app.edit(st.SetLayerParam(0, "sigma_s_prime", (coat.sigma_s_prime * f).tolist()), raise_errors=True)
+
+        app._ui.draw = widgets_and_slider
+        app.frame()  # the panel edits (x1.3): its profile starts before the swap
+        assert app._ahead is not None and app._ahead[1] is app.state.stack
+        app.frame()  # shows it, and the panel edits again (x0.7)
+        expect = st.EditPath(app.basis).cell_values(
+            st.SetLayerParam(0, "sigma_s_prime", (coat.sigma_s_prime * 1.3).tolist()).apply(state).stack
+        )
+        assert np.array_equal(app._result.values, expect.values)
+        assert app.timings["edit_wait_ms"] >= 0.0
+        # an edit after the panel's, before the next frame: the worker's result is dropped
+        assert app._ahead is not None
+        latest = (coat.sigma_s_prime * 2.0).tolist()
+        app.edit(st.SetLayerParam(0, "sigma_s_prime", latest), raise_errors=True)
+        app.frame()
+        expect = st.EditPath(app.basis).cell_values(st.SetLayerParam(0, "sigma_s_prime", latest).apply(state).stack)
+        assert np.array_equal(app._result.values, expect.values)
+        app._ui.draw = widgets
+        rest = app.image()
+    with EditorApp(mesh, state, size=SIZE, vsync=False, cache=None) as other:
+        other.wait_precompute(timeout_s=60)
+        other.edit(st.SetLayerParam(0, "sigma_s_prime", latest), raise_errors=True)
+        other.frame()
+        assert np.array_equal(other.image(), rest)
+    print("ok")

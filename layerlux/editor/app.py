@@ -22,6 +22,7 @@ Units: mm, mm^-1; radiance in W sr^-1 mm^-2 for lights in W mm^-2 and W sr^-1.
 
 from __future__ import annotations
 
+import concurrent.futures
 import math
 import os
 import tempfile
@@ -296,6 +297,9 @@ class EditorApp:
         self._window_shot = None
         self._drag = None
         self._gl_clear = None  # _raw_clear(), made on the first frame (False: not available)
+        # the next frame's edit path, computed during the swap: (future, stack, edit path) or None
+        self._worker = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="layerlux-edit")
+        self._ahead = None
         self._ui = _PanelState(self)
         self.start_precompute()
 
@@ -310,6 +314,10 @@ class EditorApp:
         if self.job is not None:
             self.job.cancel()
             self.job = None
+        if getattr(self, "_worker", None) is not None:
+            self._worker.shutdown(wait=True, cancel_futures=True)
+            self._worker = None
+            self._ahead = None
         for r in (self.renderer, self.renderer_drag):
             if r is not None:
                 r.release()
@@ -439,28 +447,61 @@ class EditorApp:
         if self.renderer is None or not self._material_dirty:
             return
         s = self.state
+        ahead, self._ahead = self._ahead, None
+        t0 = time.perf_counter()
         try:
-            res = self.edit_path.cell_values(s.stack)
+            if ahead is not None and ahead[1] is s.stack and ahead[2] is self.edit_path:
+                res, captured = ahead[0].result()  # started during the last swap
+            else:
+                if ahead is not None:
+                    ahead[0].cancel()
+                res = self.edit_path.cell_values(s.stack)
+                captured = None
         except ValueError as exc:  # a valid stack whose profile still cannot be computed: say so, keep drawing
             self.say(f"the profile of this material cannot be computed ({exc}); the picture shows the last one",
                      error=True)  # fmt: skip
             self._material_dirty = False
             return
+        waited = time.perf_counter() - t0
+        if captured is None:
+            captured = self.edit_path.captured_fraction(s.stack, res.values)
         self._values = (res.values, s.eta, s.roughness)
         self._material_version += 1
         t0 = time.perf_counter()
         self._upload(self._active_renderer())
         upload = time.perf_counter() - t0
         self._result = res
-        self._captured = self.edit_path.captured_fraction(s.stack, res.values)
+        self._captured = captured
         self.timings.update(
             profile_ms=1e3 * res.profile_s,
             projection_ms=1e3 * res.projection_s,
             upload_ms=1e3 * upload,
             edit_ms=1e3 * (res.profile_s + res.projection_s + upload),
+            edit_wait_ms=1e3 * waited,
         )
         self._material_dirty = False
         self._scene_dirty = True
+
+    def _start_edit_ahead(self) -> None:
+        """Start the profile and projection of the current material on the
+        worker thread, to be picked up by the next frame's
+        :meth:`_update_material`.  Called just before the swap, which waits for
+        llvmpipe's raster (and releases the GIL): an edit made in the panel is
+        then computed while the last frame is rasterised instead of after it
+        (the result is the same; only where the time goes changes)."""
+        if self.renderer is None or not self._material_dirty or self.edit_path is None:
+            return
+        stack, path = self.state.stack, self.edit_path
+        if self._ahead is not None:
+            if self._ahead[1] is stack and self._ahead[2] is path:
+                return
+            self._ahead[0].cancel()
+
+        def work():
+            res = path.cell_values(stack)
+            return res, path.captured_fraction(stack, res.values)
+
+        self._ahead = (self._worker.submit(work), stack, path)
 
     @property
     def interacting(self) -> bool:
@@ -544,7 +585,8 @@ class EditorApp:
                                    vertex_shading=self.drag_shading == "vertex")  # fmt: skip
             self._shown = direct
             self._scene_dirty = False
-            self.timings["draw_ms"] = 1e3 * (time.perf_counter() - t1)  # submitted: the raster ends in the swap
+            # submitted (vertex work and binning): llvmpipe's raster of it ends in the swap
+            self.timings["drag_submit_ms"] = 1e3 * (time.perf_counter() - t1)
             ctx.viewport = (0, 0, bw, bh)
         elif self._shown is not None:
             x, y, vw, vh = self._view_rect()
@@ -561,12 +603,15 @@ class EditorApp:
             path, self._window_shot = self._window_shot, None
             self._save_window(path)
         t3 = time.perf_counter()
+        self._start_edit_ahead()
         self.window.swap_buffers()
         now = time.perf_counter()
         if direct is not None and self._edit_pending_since is not None:
             self.edit_to_frame_ms = 1e3 * (now - self._edit_pending_since)
             self._edit_pending_since = None
-        self.timings.update(scene_ms=1e3 * (t1 - t0), blit_ms=1e3 * (t2 - t1), panel_ms=1e3 * (t3 - t2),
+        # scene: the edit path (and an at-rest draw); compose: the clear and the blit, or the
+        # drag frame's submission; panel: imgui; swap: presenting, after llvmpipe's raster
+        self.timings.update(scene_ms=1e3 * (t1 - t0), compose_ms=1e3 * (t2 - t1), panel_ms=1e3 * (t3 - t2),
                             swap_ms=1e3 * (now - t3))  # fmt: skip
         self._frame_times.append(now - self._last_frame)
         del self._frame_times[:-60]
@@ -870,7 +915,7 @@ class _PanelState:
     def _status(self) -> None:
         app, imgui = self.app, self.app._imgui
         t = app.timings
-        imgui.text(f"{app.fps:5.1f} fps   draw {t['draw_ms']:.1f} ms   {app.mesh.n_vertices} vertices")
+        imgui.text(f"{app.fps:5.1f} fps   at-rest draw {t['draw_ms']:.1f} ms   {app.mesh.n_vertices} vertices")
         if app.display is not None or app.display_drag is not None:
             at_rest = app.display.n_faces if app.display is not None else app.mesh.n_faces
             drag = f", {app.display_drag.n_faces} while dragging" if app.display_drag is not None else ""
