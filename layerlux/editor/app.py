@@ -7,7 +7,11 @@ size, exactly as ``layerlux render`` draws it; the window shows that picture
 tone-mapped (exposure, then the sRGB curve, as :func:`layerlux.render.tonemap`)
 and fitted into the area right of the panel.  A PNG screenshot is the
 offline renderer's PNG of the same frame (:func:`~layerlux.render.tonemap` and
-:func:`~layerlux.render.write_png`), an EXR its linear radiance.
+:func:`~layerlux.render.write_png`), an EXR its linear radiance.  While edits
+keep coming (a dragged slider or orbit) the window shows instead a coarser
+drag mesh drawn tone-mapped straight into it
+(:meth:`~layerlux.render.Renderer.draw_tonemapped`, shaded at the vertices by
+default), never used for screenshots or EXRs.
 
 Per edit, only the material's cell values change (seed paper sec. 7.2): the
 profile on the basis's knot grid, its projection, the upload of 3 x n_cells
