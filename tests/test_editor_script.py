@@ -141,6 +141,11 @@ def test_scripted_edits_and_screenshots(display, sphere_ply, tmp_path):
     assert m1 == expected.stack
     assert (tmp_path / "m1.json").read_bytes() == (tmp_path / "m2.json").read_bytes()
 
+    # an edit's record says what the frame after it drew
+    edit = next(x for x in log if "edit_ms" in x)
+    assert edit["drawn"] in ("at rest", "drag mesh") and edit["frame_ms"] > 0
+    assert ("draw_ms" in edit) == (edit["drawn"] == "at rest")
+
     # the window kept drawing while the transports were precomputed again
     wait = next(x for x in log if x["action"] == "wait_precompute")
     assert wait["frames"] >= 1, wait

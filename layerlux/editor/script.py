@@ -262,9 +262,16 @@ def run_script(app, steps, *, log: list | None = None) -> None:
         try:
             if isinstance(step, st.Edit):
                 app.edit(step, raise_errors=True)
+                t1 = time.perf_counter()
                 app.frame()
+                rec["frame_ms"] = round(1e3 * (time.perf_counter() - t1), 3)
                 rec["edit_ms"] = round(app.timings["edit_ms"], 3)
-                rec["draw_ms"] = round(app.timings["draw_ms"], 3)
+                # right after an edit the editor draws its drag mesh, if it has one; the
+                # at-rest draw time is only the frame's own when the frame was at rest
+                at_rest = app._shown is app.renderer
+                rec["drawn"] = "at rest" if at_rest else "drag mesh"
+                if at_rest:
+                    rec["draw_ms"] = round(app.timings["draw_ms"], 3)
             elif step.kind in ("screenshot", "exr"):
                 rec["frames"] = app.wait_precompute()
                 path = app.save_screenshot(step.arg) if step.kind == "screenshot" else app.save_exr(step.arg)
