@@ -63,6 +63,18 @@ def _png(path):
     return np.asarray(matplotlib.image.imread(str(path)))
 
 
+def _in_fresh_interpreter(display, check: str, sphere_ply) -> None:
+    """Run ``check(sphere_ply)`` of this module in a new Python under the Xvfb
+    display, warnings as errors; it must print "ok".  A fresh interpreter: a
+    GLX context cannot be made current in a process that has had an EGL one
+    (Mesa: BadAccess), and the offline-renderer tests here make EGL ones."""
+    code = f"import test_editor_script as t; t.{check}({str(sphere_ply)!r})"
+    r = subprocess.run([sys.executable, "-W", "error", "-c", code], cwd=os.path.dirname(__file__),
+                       env=display.env(), capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.stdout.strip() == "ok"
+
+
 def test_scripted_edits_and_screenshots(display, sphere_ply, tmp_path):
     from layerlux.render import read_exr, tonemap
 
@@ -211,14 +223,8 @@ def test_no_display_is_a_one_line_error(sphere_ply, tmp_path):
 
 def test_mouse_and_keys_drive_the_orbit_camera(display, sphere_ply):
     """The window's event path: GLFW callbacks -> moderngl-window -> the
-    editor's handlers -> validated camera edits.  In a fresh interpreter: a
-    GLX context cannot be made current in a process that has had an EGL one
-    (Mesa: BadAccess), and the offline-renderer tests here make EGL ones."""
-    code = f"import test_editor_script as t; t._window_events_check({str(sphere_ply)!r})"
-    r = subprocess.run([sys.executable, "-W", "error", "-c", code], cwd=os.path.dirname(__file__),
-                       env=display.env(), capture_output=True, text=True, timeout=120)  # fmt: skip
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert r.stdout.strip() == "ok"
+    editor's handlers -> validated camera edits (in a fresh interpreter)."""
+    _in_fresh_interpreter(display, "_window_events_check", sphere_ply)
 
 
 def _window_events_check(sphere_path) -> None:
@@ -267,12 +273,8 @@ def _window_events_check(sphere_path) -> None:
 def test_a_coarser_mesh_while_dragging_and_the_usual_one_at_rest(display, sphere_ply):
     """While edits keep coming the editor draws its drag mesh; once they stop
     (INTERACTIVE_S), and for every screenshot, the usual one.  In a fresh
-    interpreter, for the reason given above."""
-    code = f"import test_editor_script as t; t._drag_mesh_check({str(sphere_ply)!r})"
-    r = subprocess.run([sys.executable, "-W", "error", "-c", code], cwd=os.path.dirname(__file__),
-                       env=display.env(), capture_output=True, text=True, timeout=120)  # fmt: skip
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert r.stdout.strip() == "ok"
+    interpreter (see _in_fresh_interpreter)."""
+    _in_fresh_interpreter(display, "_drag_mesh_check", sphere_ply)
 
 
 def _drag_mesh_check(sphere_path) -> None:
@@ -339,11 +341,7 @@ def test_an_edit_from_the_panel_is_computed_during_the_swap(display, sphere_ply)
     has its profile computed on the worker thread during the swap; the next
     frame must show exactly what the synchronous path computes, and an edit
     that replaces it before that frame must win."""
-    code = f"import test_editor_script as t; t._edit_ahead_check({str(sphere_ply)!r})"
-    r = subprocess.run([sys.executable, "-W", "error", "-c", code], cwd=os.path.dirname(__file__),
-                       env=display.env(), capture_output=True, text=True, timeout=120)  # fmt: skip
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert r.stdout.strip() == "ok"
+    _in_fresh_interpreter(display, "_edit_ahead_check", sphere_ply)
 
 
 def _edit_ahead_check(sphere_path) -> None:
