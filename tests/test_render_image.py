@@ -168,7 +168,8 @@ def test_default_dot_product_is_the_cpu_on_llvmpipe(scene, ctx):
         assert r.dot_product == ("cpu" if software else "compute")
 
 
-def test_tonemapped_draw_into_a_window_like_target_is_the_offline_png(scene, ctx):
+@pytest.mark.parametrize("dot", ["cpu", "compute"])  # compute: the default on a GPU
+def test_tonemapped_draw_into_a_window_like_target_is_the_offline_png(scene, ctx, dot):
     # draw_tonemapped (the editor's drag frame, straight into a window) applies
     # tonemap()'s curve in the fragment shader: at an offset viewport of a larger
     # 8-bit target it must give the PNG of draw() + tonemap(), to the unorm8
@@ -177,9 +178,10 @@ def test_tonemapped_draw_into_a_window_like_target_is_the_offline_png(scene, ctx
     # and on at most 1% of the channels; outside the viewport nothing is touched
     mesh, basis, transport, camera = scene
     w, h = SIZE
-    with Renderer(mesh, transport, LIGHTS, size=SIZE, camera=camera, ctx=ctx) as r:
+    with Renderer(mesh, transport, LIGHTS, size=SIZE, camera=camera, ctx=ctx, dot_product=dot) as r:
         r.set_material(STACK, basis, roughness=0.3)
         img = r.render()
+        r.set_material(STACK, basis, roughness=0.3)  # the next draw runs the dot product again
         png, exposure = tonemap(img)
         color = ctx.texture((w + 30, h + 20), 4)
         depth = ctx.depth_renderbuffer((w + 30, h + 20))
