@@ -503,7 +503,11 @@ def default_display_faces(size) -> int:
     return max(1000, (w * h) // 10)
 
 
-def display_mesh(mesh: Mesh, max_faces: int) -> DisplayMesh:
+#: version of the decimation's settings, part of the display-mesh cache key
+_DISPLAY_VERSION = "quadric-endpoint-1"
+
+
+def display_mesh(mesh: Mesh, max_faces: int, *, cache: str | os.PathLike | None = None) -> DisplayMesh:
     """A :class:`DisplayMesh` of at most ``max_faces`` triangles.
 
     Quadric edge-collapse decimation (pymeshlab, Garland & Heckbert 1997) with
@@ -512,15 +516,44 @@ def display_mesh(mesh: Mesh, max_faces: int) -> DisplayMesh:
     vertex and its radiance is the source's exactly; topology and face
     orientation are preserved.  A mesh already within the budget is returned
     whole (``vertex_index`` = all vertices).
-    """
-    import pymeshlab as ml
-    from scipy.spatial import cKDTree
 
+    ``cache``: a directory (or a file in it, such as a transport cache's
+    ``.npz``: then its directory) where the result is kept, keyed by the mesh's
+    :meth:`Mesh.key`, the budget and the decimation's settings (a file of the
+    kept vertices and the triangles, ~1 MB for 48,000 triangles): the
+    decimation takes seconds on a 100k-vertex mesh (5.8 s for 212k -> 48k
+    triangles here), reading it back milliseconds.  A file that cannot be
+    read or does not fit the mesh is computed again and replaced.
+    """
     if isinstance(max_faces, bool) or not isinstance(max_faces, (int, np.integer)) or max_faces < 4:
         raise ValueError(f"max_faces must be an integer >= 4, got {max_faces!r}")
     n = mesh.n_vertices
     if mesh.n_faces <= max_faces:
         return DisplayMesh(mesh, np.arange(n, dtype=np.int64), n)
+    path = None
+    if cache is not None:
+        h = hashlib.blake2b(f"{mesh.key()} {int(max_faces)} {_DISPLAY_VERSION}".encode(), digest_size=16)
+        folder = Path(cache).parent if Path(cache).suffix == ".npz" else Path(cache)
+        path = folder / f"display-{h.hexdigest()[:24]}.npz"
+        got = _read_display(path, mesh, int(max_faces))
+        if got is not None:
+            return got
+    index, faces = _decimate(mesh, int(max_faces))
+    if path is not None:
+        try:
+            _write_display(path, index, faces)
+        except OSError as exc:  # the result stands; only the next run pays the decimation again
+            import warnings
+
+            warnings.warn(f"display mesh not cached in {str(path.parent)!r}: {exc}", RuntimeWarning, stacklevel=2)
+    return _display_from(mesh, index, faces)
+
+
+def _decimate(mesh: Mesh, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """(source index of each kept vertex, triangles over the kept vertices)."""
+    import pymeshlab as ml
+    from scipy.spatial import cKDTree
+
     ms = ml.MeshSet()
     ms.add_mesh(ml.Mesh(vertex_matrix=np.asarray(mesh.positions_mm, dtype=np.float64), face_matrix=mesh.faces))
     ms.meshing_decimation_quadric_edge_collapse(
@@ -537,16 +570,55 @@ def display_mesh(mesh: Mesh, max_faces: int) -> DisplayMesh:
     dist, index = cKDTree(mesh.positions_mm).query(v)
     if np.any(dist > 1e-9 * max(mesh.diameter_mm, 1.0)) or np.unique(index).size != index.size:
         raise RuntimeError("the decimation moved vertices off the source mesh; cannot map its radiance")
-    f = f.astype(np.int64)
+    return index.astype(np.int64), f.astype(np.int64)
+
+
+def _display_from(mesh: Mesh, index: np.ndarray, f: np.ndarray) -> DisplayMesh:
+    n = mesh.n_vertices
+    v = np.asarray(mesh.positions_mm)[index]
     cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     areas = np.zeros(v.shape[0])
     for k in range(3):
         np.add.at(areas, f[:, k], np.linalg.norm(cross, axis=1) / 6.0)
-    arrays = [np.asarray(mesh.positions_mm)[index], f.astype(np.int32), np.asarray(mesh.normals)[index], areas]
+    arrays = [v, f.astype(np.int32), np.asarray(mesh.normals)[index], areas]
     for a in arrays:
         a.setflags(write=False)
     note = f"display mesh: {f.shape[0]} of {mesh.n_faces} triangles, {index.size} of {n} vertices (quadric decimation)"
     disp = Mesh(*arrays, unit_mm=mesh.unit_mm, source=mesh.source, notes=mesh.notes + (note,), closed=_is_closed(f))
-    index = index.astype(np.int64)
+    index = np.array(index, dtype=np.int64)
     index.setflags(write=False)
     return DisplayMesh(disp, index, n)
+
+
+def _read_display(path: Path, mesh: Mesh, max_faces: int) -> DisplayMesh | None:
+    """The cached display mesh at ``path``, or None if there is none that fits."""
+    import zipfile
+
+    try:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # the file closed on a bad zip too
+            index, faces = np.asarray(z["vertex_index"], np.int64), np.asarray(z["faces"], np.int64)
+    except (OSError, ValueError, KeyError, EOFError, TypeError, AttributeError, zipfile.BadZipFile):
+        return None
+    k = index.size
+    fits = (
+        index.ndim == 1 and 3 <= k <= mesh.n_vertices and faces.ndim == 2 and faces.shape[1] == 3
+        and 0 < faces.shape[0] <= max_faces and index.min() >= 0 and index.max() < mesh.n_vertices
+        and faces.min() >= 0 and faces.max() < k and np.unique(index).size == k
+    )  # fmt: skip
+    return _display_from(mesh, index, faces) if fits else None
+
+
+def _write_display(path: Path, index: np.ndarray, faces: np.ndarray) -> None:
+    """Write atomically (a temporary file renamed), so a reader never sees half a file."""
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".display-", suffix=".npz", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, vertex_index=index.astype(np.int32), faces=faces.astype(np.int32))
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)

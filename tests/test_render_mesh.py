@@ -160,6 +160,42 @@ def test_display_mesh_is_a_subset_decimation():
             display_mesh(m, bad)
 
 
+def test_display_mesh_cache(tmp_path, monkeypatch):
+    # a second call reads the decimation back (no pymeshlab run) and gives the same
+    # display mesh; another budget or another mesh has its own file; a damaged or
+    # foreign file is computed again and replaced, never trusted
+    import layerlux.render.mesh as rm
+    from layerlux.render import display_mesh
+
+    m = icosphere(4, 10.0)
+    first = display_mesh(m, 1000, cache=tmp_path)
+    files = sorted(tmp_path.glob("display-*.npz"))
+    assert len(files) == 1
+
+    def no_decimation(*a, **k):
+        raise AssertionError("decimated again instead of reading the cache")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(rm, "_decimate", no_decimation)
+        again = display_mesh(m, 1000, cache=tmp_path)
+        # a transport cache's .npz path names its folder
+        also = display_mesh(m, 1000, cache=tmp_path / "transport-x.npz")
+    for d in (again, also):
+        assert np.array_equal(d.vertex_index, first.vertex_index)
+        assert np.array_equal(d.mesh.faces, first.mesh.faces)
+        assert np.array_equal(d.mesh.areas_mm2, first.mesh.areas_mm2) and d.mesh.closed == first.mesh.closed
+    display_mesh(m, 500, cache=tmp_path)
+    display_mesh(icosphere(4, 12.0), 1000, cache=tmp_path)
+    assert len(list(tmp_path.glob("display-*.npz"))) == 3
+    # damaged: truncated; foreign: indices beyond this mesh
+    files[0].write_bytes(files[0].read_bytes()[:100])
+    assert np.array_equal(display_mesh(m, 1000, cache=tmp_path).vertex_index, first.vertex_index)
+    np.savez(files[0], vertex_index=np.arange(5000, 5100, dtype=np.int32), faces=np.zeros((10, 3), np.int32))
+    assert np.array_equal(display_mesh(m, 1000, cache=tmp_path).vertex_index, first.vertex_index)
+    with np.load(files[0]) as z:  # replaced by the right one
+        assert np.array_equal(z["vertex_index"], first.vertex_index)
+
+
 def test_display_mesh_of_an_open_surface_keeps_its_outline():
     # a wavy 10 mm square sheet (open: a boundary all round): the decimation still draws a subset of
     # the vertices, and the corners stay (the bounding box is the sheet's)

@@ -155,7 +155,7 @@ def run(args) -> int:
               f"({transport.nbytes / 2**20:.1f} MiB, first pair cell {transport.first_pair_cell})")  # fmt: skip
         display = None
         if budget is not None:
-            display = display_mesh(mesh, budget)
+            display = display_mesh(mesh, budget, cache=cache)
             print(f"display: {display.n_faces} of {mesh.n_faces} triangles drawn ({display.n_vertices} vertices)")
         with Renderer(
             mesh, transport, lighting, size=size, camera=camera, precision=args.precision, display=display,

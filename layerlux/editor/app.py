@@ -154,7 +154,7 @@ class EditorApp:
     precision : {"float16", "float32"}
         Transport storage on the GPU.
     cache : path or None
-        Transport cache (None: none).
+        Transport cache (None: none); the display and drag meshes are kept there too.
     shadows : bool
     vsync : bool
         Wait for the display's refresh between frames (off for scripts and benchmarks).
@@ -218,14 +218,14 @@ class EditorApp:
         if display_faces is not None and int(display_faces) < mesh.n_faces:
             from layerlux.render import display_mesh
 
-            self.display = display_mesh(mesh, int(display_faces))
+            self.display = display_mesh(mesh, int(display_faces), cache=cache)
         self.display_drag = None
         drawn = self.display.mesh if self.display is not None else mesh
         if drag_faces is not None and int(drag_faces) < drawn.n_faces:
             from layerlux.render import DisplayMesh, display_mesh
 
             # decimate what is drawn at rest (fast: it is already coarse), then map to the full mesh
-            coarse = display_mesh(drawn, int(drag_faces))
+            coarse = display_mesh(drawn, int(drag_faces), cache=cache)
             index = coarse.vertex_index if self.display is None else self.display.vertex_index[coarse.vertex_index]
             self.display_drag = DisplayMesh(coarse.mesh, index, mesh.n_vertices)
         w, h = self.size
