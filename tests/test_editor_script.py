@@ -306,10 +306,22 @@ def _drag_mesh_check(sphere_path) -> None:
         app.frame()
         assert not app.interacting and app._shown is app.renderer
         assert np.array_equal(app.image(), edited)
-        # the drag frame (drawn tone-mapped straight into the window) shows the same material on
-        # the coarser mesh: close to the at-rest one's PNG, compared in linear radiance
+        # the window at rest: the PNG's pixels where the picture has coverage (the blit's sRGB
+        # curve against numpy's: <= 1 level), the window's background elsewhere, as behind a
+        # drag frame (no black box appearing and vanishing as a drag starts and ends)
         from layerlux.render import tonemap
 
+        rest_png, _ = tonemap(edited, exposure=app.state.exposure)
+        shot = app.save_window(Path(tempfile.mkdtemp()) / "rest.png")
+        x, y, vw, vh = app._view_rect()
+        win = np.round(255 * _png(shot)[..., :3]).astype(np.uint8)
+        view = win[win.shape[0] - y - vh : win.shape[0] - y, x : x + vw].astype(int)
+        bg = np.round(255 * np.array(app.background)).astype(np.uint8)  # the window's clear colour
+        cov = edited[..., 3] > 0
+        assert np.all(view[~cov] == bg)
+        assert np.abs(view[cov] - rest_png[cov].astype(int)).max() <= 1
+        # the drag frame (drawn tone-mapped straight into the window) shows the same material on
+        # the coarser mesh: close to the at-rest one's PNG, compared in linear radiance
         app.edit(st.SetLayerParam(0, "sigma_s_prime", (coat.sigma_s_prime * 1.5 + 1e-9).tolist()), raise_errors=True)
         shot = app.save_window(Path(tempfile.mkdtemp()) / "window.png")
         assert app._shown is app.renderer_drag
@@ -318,14 +330,13 @@ def _drag_mesh_check(sphere_path) -> None:
         win = np.round(255 * _png(shot)[..., :3]).astype(np.uint8)
         bh = win.shape[0]
         drag8 = win[bh - y - vh : bh - y, x : x + vw]
-        rest8, _ = tonemap(edited, exposure=app.state.exposure)
+        rest8 = rest_png
 
         def linear(c8):
             c = c8 / 255.0
             return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
-        bg = np.round(255 * np.array(app.background)).astype(np.uint8)  # the window's clear colour
-        both = np.any(drag8 != bg, axis=2) & (edited[..., 3] > 0)
+        both = np.any(drag8 != bg, axis=2) & cov
         assert both.sum() > 0.3 * (edited[..., 3] > 0).sum()
         d, e = linear(drag8[both]), linear(rest8[both])
         rel = np.sqrt(np.mean((d - e) ** 2)) / np.sqrt(np.mean(e**2))

@@ -58,18 +58,22 @@ void main() {
     gl_Position = vec4(2.0 * p - 1.0, 0.0, 1.0);
 }
 """
-# the same curve as layerlux.render.tonemap: clip(exposure * L, 0, 1), then sRGB
+# the same curve as layerlux.render.tonemap: clip(exposure * L, 0, 1), then sRGB; where
+# the picture has no coverage the window's background, as behind a drag frame
 _BLIT_FS = """
 #version 330
 uniform sampler2D image;
 uniform float exposure;
+uniform vec3 background;
 in vec2 uv;
 out vec4 frag;
 void main() {
-    vec3 x = clamp(texture(image, uv).rgb * exposure, 0.0, 1.0);
+    vec4 c = texture(image, uv);
+    vec3 x = clamp(c.rgb * exposure, 0.0, 1.0);
     vec3 lo = 12.92 * x;
     vec3 hi = 1.055 * pow(x, vec3(1.0 / 2.4)) - 0.055;
-    frag = vec4(mix(hi, lo, vec3(lessThanEqual(x, vec3(0.0031308)))), 1.0);
+    vec3 srgb = mix(hi, lo, vec3(lessThanEqual(x, vec3(0.0031308))));
+    frag = vec4(c.a >= 0.5 ? srgb : background, 1.0);  // coverage is 0 or 1 (filtering blurs it)
 }
 """
 
@@ -599,6 +603,7 @@ class EditorApp:
             self._shown.color.use(location=0)
             self._blit_prog["image"].value = 0
             self._blit_prog["exposure"].value = float(self.state.exposure or 1.0)
+            self._blit_prog["background"].value = self.background
             self._blit_vao.render(self._mgl.TRIANGLE_STRIP, vertices=4)
             ctx.viewport = (0, 0, bw, bh)
         t2 = time.perf_counter()
