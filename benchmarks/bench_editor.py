@@ -129,17 +129,12 @@ def _slider_frames(app, coat, n: int) -> tuple[list, float]:
     return rows, t_all
 
 
-def _srgb_to_linear(c8: np.ndarray) -> np.ndarray:
-    c = c8 / 255.0
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
 def _drag_frame_error(app, *, vertex_shading: bool) -> tuple[float, float]:
     """The drag renderer's picture (drawn as in the window, into an 8-bit
     target) against the at-rest PNG of the same state: relative RMSE of the
     linear radiance over the pixels both cover, and the 95th percentile of the
     relative luminance error over the lit ones (> 5% of the brightest)."""
-    from layerlux.render import tonemap
+    from layerlux.render import srgb_to_linear, tonemap
 
     rest = app.image()
     rest8, _ = tonemap(rest, exposure=app.state.exposure)
@@ -158,7 +153,7 @@ def _drag_frame_error(app, *, vertex_shading: bool) -> tuple[float, float]:
         for obj in (fbo, depth, color):
             obj.release()
     both = (rest[..., 3] > 0) & (drag8[..., 3] > 0)
-    d, e = _srgb_to_linear(drag8[both][:, :3]), _srgb_to_linear(rest8[both])
+    d, e = srgb_to_linear(drag8[both][:, :3]), srgb_to_linear(rest8[both])
     rmse = float(np.sqrt(np.mean((d - e) ** 2)) / np.sqrt(np.mean(e**2)))
     lum = np.array([0.2126, 0.7152, 0.0722])
     ld, le = d @ lum, e @ lum

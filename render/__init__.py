@@ -57,7 +57,17 @@ from .mesh import (
     mesh_from_arrays,
     remesh,
 )
-from .renderer import Camera, Renderer, cell_values_of, profile_grid_for, read_exr, tonemap, write_exr, write_png
+from .renderer import (
+    Camera,
+    Renderer,
+    cell_values_of,
+    profile_grid_for,
+    read_exr,
+    srgb_to_linear,
+    tonemap,
+    write_exr,
+    write_png,
+)
 from .transport import (
     CacheError,
     CorruptCacheError,
@@ -115,6 +125,7 @@ __all__ = [
     "Renderer",
     "cell_values_of",
     "profile_grid_for",
+    "srgb_to_linear",
     "tonemap",
     "write_png",
     "write_exr",

@@ -610,15 +610,7 @@ def _read_display(path: Path, mesh: Mesh, max_faces: int) -> DisplayMesh | None:
 
 def _write_display(path: Path, index: np.ndarray, faces: np.ndarray) -> None:
     """Write atomically (a temporary file renamed), so a reader never sees half a file."""
-    import tempfile
+    from layerlux.profiles.layer import atomic_path
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".display-", suffix=".npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, vertex_index=index.astype(np.int32), faces=faces.astype(np.int32))
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path) as tmp:
+        np.savez(tmp, vertex_index=index.astype(np.int32), faces=faces.astype(np.int32))

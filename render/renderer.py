@@ -72,6 +72,7 @@ __all__ = [
     "Renderer",
     "cell_values_of",
     "profile_grid_for",
+    "srgb_to_linear",
     "tonemap",
     "write_png",
     "write_exr",
@@ -839,6 +840,13 @@ def tonemap(rgba, *, exposure: float | None = None) -> tuple[np.ndarray, float]:
     x = np.clip(rgb * float(exposure), 0.0, 1.0)
     srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
     return np.round(srgb * 255.0).astype(np.uint8), float(exposure)
+
+
+def srgb_to_linear(rgb8) -> np.ndarray:
+    """The inverse of the sRGB curve: 8-bit sRGB values (any shape) to linear
+    values in [0, 1], float64 (for comparing pictures in linear radiance)."""
+    c = np.asarray(rgb8, dtype=np.float64) / 255.0
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
 def write_png(path: str | os.PathLike, rgb8) -> None:

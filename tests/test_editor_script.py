@@ -309,7 +309,7 @@ def _drag_mesh_check(sphere_path) -> None:
         # the window at rest: the PNG's pixels where the picture has coverage (the blit's sRGB
         # curve against numpy's: <= 1 level), the window's background elsewhere, as behind a
         # drag frame (no black box appearing and vanishing as a drag starts and ends)
-        from layerlux.render import tonemap
+        from layerlux.render import srgb_to_linear, tonemap
 
         rest_png, _ = tonemap(edited, exposure=app.state.exposure)
         shot = app.save_window(Path(tempfile.mkdtemp()) / "rest.png")
@@ -332,13 +332,9 @@ def _drag_mesh_check(sphere_path) -> None:
         drag8 = win[bh - y - vh : bh - y, x : x + vw]
         rest8 = rest_png
 
-        def linear(c8):
-            c = c8 / 255.0
-            return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
         both = np.any(drag8 != bg, axis=2) & cov
         assert both.sum() > 0.3 * (edited[..., 3] > 0).sum()
-        d, e = linear(drag8[both]), linear(rest8[both])
+        d, e = srgb_to_linear(drag8[both]), srgb_to_linear(rest8[both])
         rel = np.sqrt(np.mean((d - e) ** 2)) / np.sqrt(np.mean(e**2))
         # 200 of 1280 triangles on a 10 mm sphere at 160x120: the faceted silhouette and the
         # interpolation over ~2.5x longer edges, the shading at the vertices (drag_shading "vertex")

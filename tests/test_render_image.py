@@ -34,6 +34,7 @@ from layerlux.render import (
     load_mesh,
     precompute,
     read_exr,
+    srgb_to_linear,
     tonemap,
     write_exr,
     write_png,
@@ -239,11 +240,7 @@ def test_vertex_shading_preview(scene, ctx):
         a, b = _tonemapped(r, ctx, e), _tonemapped(r, ctx, e, vertex_shading=True)
     assert np.abs(a - b).max() > 2
 
-    def linear(c8):
-        c = c8 / 255.0
-        return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-    la, lb = linear(a), linear(b)
+    la, lb = srgb_to_linear(a), srgb_to_linear(b)
     rel = np.sqrt(np.mean((la - lb) ** 2)) / np.sqrt(np.mean(la**2))
     assert rel < 0.05, rel
 
@@ -299,3 +296,13 @@ def test_display_mesh_keeps_the_vertex_radiance_and_approximates_the_image(scene
     with pytest.raises(ValueError, match="display mesh"):
         other = display_mesh(load_mesh(REPO / "sample_data" / "bunny.ply", size_mm=30, edge_mm=2.0), 500)
         Renderer(mesh, transport, LIGHTS, size=SIZE, camera=camera, ctx=ctx, display=other)
+
+
+def test_srgb_to_linear_inverts_the_tonemap_curve():
+    # every 8-bit level maps back into the linear interval that tonemap() rounds to it
+    x = np.linspace(0.0, 1.0, 100001, dtype=np.float32)
+    img = np.stack([x, x, x], axis=1)[None]
+    rgb8, _ = tonemap(img, exposure=1.0)
+    back = srgb_to_linear(rgb8)[0, :, 0]
+    step = np.max(np.abs(np.diff(srgb_to_linear(np.arange(256)))))
+    assert np.all(np.abs(back - x) <= step) and srgb_to_linear(0) == 0.0 and srgb_to_linear(255) == 1.0

@@ -29,7 +29,6 @@ from __future__ import annotations
 import concurrent.futures
 import math
 import os
-import tempfile
 import time
 import warnings
 from dataclasses import replace
@@ -126,19 +125,10 @@ def _import_window_libs():
 
 def _write_atomic(path: Path, write) -> None:
     """``write(tmp_path)`` to a temporary file beside ``path``, then rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(tmp, 0o666 & ~mask)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    from layerlux.profiles.layer import atomic_path
+
+    with atomic_path(path) as tmp:
+        write(tmp)
 
 
 class EditorApp:
