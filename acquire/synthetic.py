@@ -152,7 +152,7 @@ def appearance_diffusion(stack: LayerStack, *, r_max_mm: float, dr_mm: float) ->
     n_r = max(1, int(math.ceil(r_max_mm / dr_mm)))
     edges = np.arange(n_r + 1) * dr_mm
     mid = 0.5 * (edges[1:] + edges[:-1])
-    Rd = reflectance(stack, mid)
+    Rd = reflectance(stack, mid, model="diffusion")
     tn = float(normal_transmittance(stack.layers[0].eta))
     L = tn * Rd / math.pi
     meta = {"source": "diffusion", "approximation": "Lambertian: L = T_n R_d / pi", "per": "incident power"}

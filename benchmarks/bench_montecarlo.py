@@ -135,7 +135,8 @@ def _compare(title, stack, d, photons, baseline_photons, repeats) -> None:
     for k in range(repeats):
         res = mc.simulate(stack, photons, seed=k)
         mc_ev.append(res.n_scattering_events.sum() / res.elapsed_s)
-        mc_ph.append(3 * res.n_photons / res.elapsed_s)
+        traced = int(np.count_nonzero(res.n_scattering_events))  # a grey material traces one channel
+        mc_ph.append(traced * res.n_photons / res.elapsed_s)
     np_ev, np_ph = [], []
     for k in range(repeats):
         t0 = time.perf_counter()

@@ -43,7 +43,7 @@ from .optimize import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS, minimise
 from .params import CHANNELS, Parameterisation, parse_free
 from .result import UNCONSTRAINED_ETA_SIGMA, UNCONSTRAINED_LOG_SIGMA, FitResult, FitWarning, covariance
 
-__all__ = ["fit_profile", "default_template", "is_absolute", "JACOBIAN_STEP"]
+__all__ = ["fit_profile", "default_template", "is_absolute", "capture_aperture_deg", "JACOBIAN_STEP"]
 
 #: central-difference step of the Jacobian in the coordinates theta (log or eta)
 JACOBIAN_STEP = 1e-4
@@ -56,6 +56,16 @@ _WINDOW_PASSES = 4
 def default_template(eta: float = 1.4) -> LayerStack:
     """A semi-infinite layer to start from: sigma_a 0.01, sigma_s' 1 mm^-1, index ``eta``."""
     return LayerStack((Layer(0.01, 1.0, eta, math.inf, name="sample"),), name="fit")
+
+
+def capture_aperture_deg(profile: RadialProfile) -> float:
+    """The exit cone a capture's pixels averaged: a synthetic capture's Monte Carlo bin [0, theta] records theta
+    (``provenance.synthetic.exit_angle_bin_deg``); a real camera's pupil, a degree or two, counts as 0."""
+    syn = (getattr(profile, "provenance", None) or {}).get("synthetic") or {}
+    b = syn.get("exit_angle_bin_deg") if isinstance(syn, dict) else None
+    if isinstance(b, list) and len(b) == 2 and b[0] == 0 and isinstance(b[1], (int, float)) and 0 < b[1] < 90:
+        return float(b[1]) if float(profile.view_angle_deg) == 0.0 else 0.0
+    return 0.0
 
 
 def is_absolute(profile: RadialProfile) -> bool:
@@ -103,6 +113,7 @@ def fit_profile(
     bounds: dict | None = None,
     absolute: bool | None = None,
     scale: str = "shared",
+    model: str = "auto",
     radiance_model: str = "exitance",
     layer_model: str = "diffusion",
     source: str = "point",
@@ -116,7 +127,8 @@ def fit_profile(
     seed: int = 0,
     input_path: str | None = None,
     decouple: bool = True,
-    r_min_mfp: float | None = 1.0,
+    r_min_mfp: float | None | str = "auto",
+    aperture_deg: float | None = None,
     progress=None,
 ) -> FitResult:
     """Fit the free parameters of ``template`` to ``profile``.
@@ -139,8 +151,12 @@ def fit_profile(
         channel with ``scale="rgb"``).
     scale : {"shared", "rgb"}
         The free scale's form for a relative profile.
+    model : {"auto", "exact", "diffusion"}
+        The profiles core's model (:class:`layerlux.fit.forward.ForwardModel`):
+        "auto" is exact for a half-space template (the tabulated Monte Carlo
+        with single scattering), diffusion otherwise.
     radiance_model : {"kp", "exitance", "lambertian"}
-        See :mod:`layerlux.fit.forward`.
+        Diffusion's radiance model, where diffusion serves (:mod:`layerlux.profiles.diffusion_radiance`).
     layer_model : {"diffusion", "auto", "thin"}
         The profiles core's model of finite layers.  The fit's default is the
         multipole ("diffusion"), not the core's own default ("auto", which
@@ -167,11 +183,17 @@ def fit_profile(
     decouple : bool
         Fit channels that share no parameter separately (step 4); False fits
         all coordinates at once (for comparison).
-    r_min_mfp : float or None
+    r_min_mfp : float, None or "auto"
         Leave out the bins closer to the beam than this many transport mean
         free paths 1 / sigma_t' of the top layer (per channel), where
         diffusion does not hold (step 5b: the window follows the fit, refined
-        by local passes until it no longer moves).  None or 0 keeps them.
+        by local passes until it no longer moves).  None or 0 keeps them;
+        "auto" (the default) is 1 under diffusion and None under the exact
+        model, which holds at the beam too.
+    aperture_deg : float, optional
+        Half-angle of the cone of exit directions each pixel averaged (camera
+        on the normal).  Default :func:`capture_aperture_deg`: a synthetic
+        capture's Monte Carlo exit bin, 0 for a real camera.
     progress : callable, optional
         Called as ``progress(fraction)`` after each optimisation of a part
         (only once the input has been checked; fractions are estimates, the
@@ -233,17 +255,26 @@ def fit_profile(
     n_scale = 0 if param.scale_mode is None else (1 if param.scale_mode == "shared" else len(touched))
     n_free = param.n + n_scale
     _check_counts(mask, touched, profile, n_free, min_snr)
-    if r_min_mfp is not None and not (r_min_mfp >= 0 and math.isfinite(r_min_mfp)):
+    if isinstance(r_min_mfp, str):
+        if r_min_mfp != "auto":
+            raise ValueError(f"r_min_mfp must be a number of mean free paths >= 0, None or 'auto', got {r_min_mfp!r}")
+    elif r_min_mfp is not None and not (r_min_mfp >= 0 and math.isfinite(r_min_mfp)):
         raise ValueError(f"r_min_mfp must be a number of mean free paths >= 0, got {r_min_mfp!r}")
     mask_base = mask.copy()
 
     beam = None
     if profile.beam.size and profile.beam_r_mm.size:
         beam = (profile.beam_r_mm, profile.beam)
+    if aperture_deg is None:
+        aperture_deg = capture_aperture_deg(profile)
     fm = ForwardModel(profile.r_lo_mm, profile.r_hi_mm, beam_r_mm=None if beam is None else beam[0],
                       beam=None if beam is None else beam[1], view_angle_deg=float(profile.view_angle_deg),
-                      radiance_model=radiance_model, layer_model=layer_model, source=source,
+                      aperture_deg=aperture_deg, model=model, radiance_model=radiance_model, layer_model=layer_model, source=source,
                       r_min_mm=_grid_floor(template, specs, profile))  # fmt: skip
+    exact_model = fm.is_exact(template)
+    if r_min_mfp == "auto":
+        # the exact model holds at the beam; diffusion does not within about a mean free path of it
+        r_min_mfp = None if exact_model else 1.0
     u = param.theta_to_u(param.start_theta())
     stages = []
     report = progress or (lambda f: None)
@@ -373,6 +404,9 @@ def fit_profile(
         "seed": seed,
         "beam": "measured" if beam is not None else "point",
         "model_grid_points": int(fm.r_mm.size),
+        "forward_model": fm.describe(template),
+        "aperture_deg": fm.aperture_deg,
+        "r_min_mfp": r_min_mfp,
         "source": source,
     }
     report(1.0)
@@ -383,7 +417,8 @@ def fit_profile(
         reduced_chi2=chi2 / dof if dof > 0 else math.inf, covariance_scaled=inflated, r_mm=profile.r_mm,
         data=profile.value, data_stderr=profile.stderr, model=model, residuals=res_out, mask=full._use,
         success=success, message=message, warnings=tuple(notes), stages=tuple(stages),
-        n_evaluations=fm.n_evaluations, radiance_model=radiance_model, layer_model=layer_model, source=source,
+        n_evaluations=fm.n_evaluations, radiance_model="exact" if exact_model else radiance_model,
+        layer_model=layer_model, source=source,
         view_angle_deg=float(profile.view_angle_deg), elapsed_s=time.perf_counter() - t0, provenance=prov,
     )  # fmt: skip
 

@@ -36,8 +36,9 @@ import warnings
 import numpy as np
 
 from . import dipole, multipole, thin_layer
+from . import exact as _exact
 from .adding import LayerTransforms, add_all
-from .fresnel import interface_etas
+from .fresnel import interface_etas, normal_transmittance
 from .hankel import HankelPlan, log_grid
 from .dipole import _as_radii
 from .layer import Layer, LayerStack, as_stack
@@ -45,6 +46,10 @@ from .layer import Layer, LayerStack, as_stack
 __all__ = [
     "reflectance",
     "transmittance",
+    "radiance",
+    "radiance_peak",
+    "models_used",
+    "MODELS",
     "total_reflectance",
     "total_transmittance",
     "profile_grid",
@@ -239,30 +244,159 @@ def _resample(r_grid: np.ndarray, f: np.ndarray, r_out: np.ndarray) -> np.ndarra
     return out
 
 
-def reflectance(stack: LayerStack, r_mm, *, method: str = "qfht", layer_model: str = "auto") -> np.ndarray:
-    """Diffuse reflectance profile R(r) of the stack, mm^-2, shape (3, n).
+MODELS = ("auto", "exact", "diffusion")
+#: default relative error a model may have for model="auto" to take it
+DEFAULT_TOLERANCE = 0.02
 
-    ``method`` selects the inverse Hankel transform ("qfht" or "fftlog"); it is
-    unused for a single semi-infinite layer (the dipole is evaluated directly).
-    ``layer_model`` ("auto", "diffusion" or "thin") picks the model of finite
-    layers: see :func:`_layer_transforms`.
+
+def _check_model(model: str, tolerance: float) -> None:
+    if model not in MODELS:
+        raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+    if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not (0.0 < tolerance < 1.0):
+        raise ValueError(f"tolerance must be a relative error in (0, 1), got {tolerance!r}")
+
+
+def models_used(stack: LayerStack, model: str = "auto", *, tolerance: float = DEFAULT_TOLERANCE) -> list[list[str]]:
+    """Which model serves each effective layer and channel: a list (per layer) of 3 strings.
+
+    ``"exact (tables)"``: a half-space inside the tables' range of eta and g
+    (:mod:`layerlux.profiles.exact`), which costs about what the dipole does
+    and so is what "auto" takes, whatever the tolerance.  Everything else is
+    ``"diffusion"`` (the dipole, the multipole, the thin-layer model and the
+    Hankel-domain adding), with the reason when "exact" was asked for but
+    cannot be had: there is no exact model of a layered stack yet, and the
+    tables do not extrapolate beyond eta 1-2 and g 0-0.9.
     """
+    _check_model(model, tolerance)
+    eff = effective_layers(as_stack(stack))
+    if model == "diffusion":
+        return [["diffusion"] * 3 for _ in eff]
+    if len(eff) == 1 and eff[0][0].semi_infinite:
+        layer, eta_top, _ = eff[0]
+        if _exact.in_range(eta_top, layer.g):
+            return [["exact (tables)"] * 3]
+        why = f"diffusion (eta {eta_top:g}, g {layer.g:g} outside the exact tables' eta 1-2, g 0-0.9)"
+        return [[why] * 3]
+    return [["diffusion (no exact model of layered or finite stacks yet)"] * 3 for _ in eff]
+
+
+def _exact_layer(stack: LayerStack, model: str, tolerance: float):
+    """The (layer, eta at its top) to evaluate with the tables, or None for diffusion (warned when asked for)."""
+    used = models_used(stack, model, tolerance=tolerance)
+    if used[0][0].startswith("exact"):
+        layer, eta_top, _ = effective_layers(as_stack(stack))[0]
+        return layer, eta_top
+    if model == "exact":
+        warnings.warn(f"{as_stack(stack).label}: model='exact' falls back to {used[0][0]}", ProfileValidityWarning,
+                      stacklevel=3)  # fmt: skip
+    return None
+
+
+def _per_channel(layer: Layer, fn) -> np.ndarray:
+    return np.stack([fn(float(layer.sigma_a[c]), float(layer.sigma_s_prime[c])) for c in range(3)])
+
+
+def reflectance(stack: LayerStack, r_mm, *, model: str = "auto", tolerance: float = DEFAULT_TOLERANCE,
+                method: str = "qfht", layer_model: str = "auto") -> np.ndarray:  # fmt: skip
+    """Reflectance profile R(r) of the stack, mm^-2 per unit power entering, shape (3, n).
+
+    ``model``: "exact" (radiative transfer: the tabulated Monte Carlo for a
+    half-space, single scattering included), "diffusion" (the dipole, the
+    multipole and the thin-layer model, multiple scattering only) or "auto"
+    (:func:`models_used` says which serves the stack).  ``method`` selects
+    the diffusion path's inverse Hankel transform ("qfht" or "fftlog"; unused
+    for a single semi-infinite layer, where the dipole is evaluated directly);
+    ``layer_model`` ("auto", "diffusion" or "thin") its model of finite layers
+    (:func:`_layer_transforms`).
+    """
+    _check_model(model, tolerance)
     r = _as_radii(r_mm)
+    ex = _exact_layer(stack, model, tolerance)
+    if ex is not None:
+        layer, eta = ex
+        return _per_channel(layer, lambda sa, ssp: _exact.multiple(sa, ssp, eta, layer.g, r, None)
+                            + _exact.single_flux(sa, ssp, eta, layer.g, r))  # fmt: skip
     r_grid, R, _ = grid_profiles(stack, r, method=method, layer_model=layer_model)
     return _resample(r_grid, R, r)
 
 
-def transmittance(stack: LayerStack, r_mm, *, method: str = "qfht", layer_model: str = "auto") -> np.ndarray:
+def transmittance(stack: LayerStack, r_mm, *, model: str = "auto", tolerance: float = DEFAULT_TOLERANCE,
+                  method: str = "qfht", layer_model: str = "auto") -> np.ndarray:  # fmt: skip
     """Diffuse transmittance profile T(r) through the bottom face, mm^-2, (3, n).
 
-    Identically zero for a stack with a semi-infinite bottom layer.
+    Identically zero for a stack with a semi-infinite bottom layer (every
+    model).  A finite stack is served by diffusion (see :func:`models_used`).
     """
+    _check_model(model, tolerance)
     r = _as_radii(r_mm)
     stack = as_stack(stack)
     if stack.semi_infinite or effective_layers(stack)[-1][0].semi_infinite:
         return np.zeros((3, r.size))
+    _exact_layer(stack, model, tolerance)  # warns when "exact" cannot be had
     r_grid, _, T = grid_profiles(stack, r, method=method, layer_model=layer_model)
     return _resample(r_grid, T, r)
+
+
+def _check_view(view_deg, cone_deg) -> tuple[float, float]:
+    for name, v, hi in (("view_deg", view_deg, 90.0), ("cone_deg", cone_deg, 90.0)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < hi):
+            raise ValueError(f"{name} must be an angle in [0, {hi:g}) degrees from the normal, got {v!r}")
+    if cone_deg > 0 and view_deg != 0:
+        raise ValueError(f"cone_deg applies to a camera on the normal (view_deg 0), got view_deg {view_deg!r}")
+    return float(view_deg), float(cone_deg)
+
+
+def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float = 0.0, model: str = "auto",
+             tolerance: float = DEFAULT_TOLERANCE) -> np.ndarray:  # fmt: skip
+    """Q(r) = pi L(r) / P: pi times the radiance towards a camera, per unit power *incident* on the sample, (3, n), mm^-2.
+
+    This is the quantity :mod:`layerlux.acquire` measures.  The Fresnel loss
+    of the beam at entry and the Fresnel transmission and refraction at exit
+    are included; ``view_deg`` is the camera's angle from the normal in air
+    (ring average for an oblique camera), ``cone_deg`` > 0 averages over the
+    exit cone [0, cone_deg] about the normal (what a Monte Carlo angle bin
+    holds).  With the exact model single scattering is included for r > 0;
+    what leaves exactly at r = 0 (single scattering seen from the normal) is
+    :func:`radiance_peak`.  With the diffusion model Q is Kienle & Patterson's
+    exitance (:mod:`layerlux.profiles.diffusion_radiance`), multiple
+    scattering only.
+    """
+    _check_model(model, tolerance)
+    view_deg, cone_deg = _check_view(view_deg, cone_deg)
+    r = _as_radii(r_mm)
+    ex = _exact_layer(stack, model, tolerance)
+    if ex is None:
+        from .diffusion_radiance import radiance as diffusion_radiance
+
+        return diffusion_radiance(as_stack(stack), r, view_angle_deg=view_deg)
+    layer, eta = ex
+    t_in = float(normal_transmittance(eta))
+
+    def one(sa, ssp):
+        q = t_in * _exact.multiple(sa, ssp, eta, layer.g, r, view_deg, cone_deg)
+        return q + _exact.single(sa, ssp, eta, layer.g, r, view_deg, cone_deg)
+
+    return _per_channel(layer, one)
+
+
+def radiance_peak(stack: LayerStack, *, view_deg: float = 0.0, cone_deg: float = 0.0, model: str = "auto",
+                  tolerance: float = DEFAULT_TOLERANCE) -> np.ndarray:  # fmt: skip
+    """The part of Q concentrated at r = 0: int Q dA of the light leaving exactly at the entry point, (3,).
+
+    Dimensionless (Q in mm^-2 times area).  For a half-space under the exact
+    model it is single scattering seen along the normal (view 0, no cone):
+    pi a T_in T_F(1) p(-1) / (2 eta^2).  Convolve it with the beam as a delta
+    function at r = 0.  Zero for an oblique camera or a cone (the same light
+    is then a function of r in :func:`radiance`) and for the diffusion model.
+    """
+    _check_model(model, tolerance)
+    view_deg, cone_deg = _check_view(view_deg, cone_deg)
+    ex = _exact_layer(stack, model, tolerance)
+    if ex is None or view_deg > 0 or cone_deg > 0:
+        return np.zeros(3)
+    layer, eta = ex
+    return np.array([_exact.peak(float(layer.sigma_a[c]), float(layer.sigma_s_prime[c]), eta, layer.g, 0.0)
+                     for c in range(3)])  # fmt: skip
 
 
 def _totals(stack: LayerStack, layer_model: str) -> LayerTransforms:
@@ -270,15 +404,29 @@ def _totals(stack: LayerStack, layer_model: str) -> LayerTransforms:
     return add_all(_layer_transforms(eff, np.zeros(1), layer_model))
 
 
-def total_reflectance(stack: LayerStack, *, layer_model: str = "auto") -> np.ndarray:
-    """Total diffuse reflectance 2 pi int r R(r) dr, (3,): the transform at k = 0."""
+def total_reflectance(stack: LayerStack, *, model: str = "auto", tolerance: float = DEFAULT_TOLERANCE,
+                      layer_model: str = "auto") -> np.ndarray:  # fmt: skip
+    """Total diffuse reflectance 2 pi int r R(r) dr per unit power entering, (3,).
+
+    Exact model: the tables' total mass at the material's albedo plus single
+    scattering; diffusion: the transform at k = 0.
+    """
+    _check_model(model, tolerance)
+    ex = _exact_layer(stack, model, tolerance)
+    if ex is not None:
+        layer, eta = ex
+        return np.clip(_per_channel(layer, lambda sa, ssp: sum(_exact.totals(sa, ssp, eta, layer.g))), 0.0, 1.0)
     return np.clip(_totals(stack, layer_model).R_down[:, 0], 0.0, 1.0)
 
 
-def total_transmittance(stack: LayerStack, *, layer_model: str = "auto") -> np.ndarray:
+def total_transmittance(stack: LayerStack, *, model: str = "auto", tolerance: float = DEFAULT_TOLERANCE,
+                        layer_model: str = "auto") -> np.ndarray:  # fmt: skip
     """Total transmittance 2 pi int r T(r) dr, (3,); zero for a half-space.
 
     With the thin-layer model it includes the unscattered light."""
+    _check_model(model, tolerance)
+    if _exact_layer(stack, model, tolerance) is not None:
+        return np.zeros(3)
     return np.clip(_totals(stack, layer_model).T_down[:, 0], 0.0, 1.0)
 
 

@@ -14,7 +14,9 @@ Lengths in mm, coefficients in mm^-1, angles in radians.  R(r) and T(r) are in
 mm^-2 per incident photon (per unit incident power), the angular profiles in
 mm^-2 sr^-1; totals are dimensionless fractions of the incident power.  Every
 per-channel array has the channel (R, G, B) as its first axis, length 3; the
-three channels are run as independent simulations within one call.
+three channels are run as independent simulations within one call, except
+that a channel whose coefficients equal an earlier channel's in every layer
+is not traced again but copied (a grey material costs one channel).
 
 "Per incident photon" includes the specular loss at the top face: divide R(r),
 T(r) and the diffuse totals by 1 - specular_reflectance to compare with
@@ -432,7 +434,8 @@ class MCResult:
         Packets per channel.
     seed : int
     n_scattering_events : (3,) int
-        Interactions (absorb + scatter) per channel.
+        Interactions (absorb + scatter) traced per channel: 0 for a channel
+        copied from an earlier one with the same coefficients.
     n_roulette_kills : (3,) int
     elapsed_s : float
         Wall time of the transport itself, s.
@@ -762,7 +765,10 @@ def simulate(
     n_batches = -(-n_photons // _BATCH)
     done = 0
     t0 = time.perf_counter()
-    for c in range(3):
+    # a channel whose coefficients repeat an earlier channel's in every layer is that channel: traced once
+    coeffs = [tuple((float(layer.sigma_a[c]), float(layer.sigma_s_prime[c])) for layer in layers) for c in range(3)]
+    runs = [c for c in range(3) if coeffs[c] not in coeffs[:c]]
+    for c in runs:
         mu_a = np.array([layer.sigma_a[c] for layer in layers], dtype=float)
         mu_s = np.array([layer.sigma_s_prime[c] / (1.0 - layer.g) for layer in layers], dtype=float)
         mu_t = mu_a + mu_s
@@ -776,7 +782,13 @@ def simulate(
             )  # fmt: skip
             done += n_b
             if progress is not None:
-                progress(done / (3 * n_photons))
+                progress(done / (len(runs) * n_photons))
+    for c in range(3):
+        if c not in runs:
+            src = coeffs.index(coeffs[c])
+            for arr in (bins, bins_sq, totals, totals_sq, abs_sum, abs_sq):
+                arr[c] = arr[src]
+            # counts stay 0: the events a copied channel reports are the ones traced for it, none
     elapsed = time.perf_counter() - t0
 
     n = n_photons

@@ -162,7 +162,7 @@ def cell_values_of(stack, basis, r_mm=None) -> np.ndarray:
     from layerlux.profiles import reflectance
 
     r = profile_grid_for(basis) if r_mm is None else np.asarray(r_mm, dtype=float)
-    R = reflectance(stack, r)
+    R = reflectance(stack, r, model="diffusion")  # the renderer's model (see render/transport.py)
     return basis.cell_values(basis.project(r, R))
 
 

@@ -620,7 +620,8 @@ def exitance_exact(mesh: Mesh, irradiance, profile, *, subdivisions: int = 64, c
         stack = profile
 
         def profile(r):  # noqa: F811 - the stack's own profile
-            return reflectance(stack, r)
+            # the renderer draws the diffusion profile until it has the exact model's exit terms
+            return reflectance(stack, r, model="diffusion")
 
     elif not callable(profile):
         raise ValueError("profile must be a LayerStack or a callable r_mm -> (3, n) R(r) in mm^-2")

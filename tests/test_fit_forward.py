@@ -68,12 +68,12 @@ def test_forward_model_flux_is_the_cores_reflectance():
     # stacks of each code path (dipole, thin layer + multipole blend over a half-space).
     for stack in (LayerStack.preset("marble"), LayerStack((preset_layer("marble", 0.5), preset_layer("skin1")))):
         edges = np.linspace(0.0, 12.0, 61)
-        fm = ForwardModel(edges[:-1], edges[1:], radiance_model="lambertian", r_min_mm=1e-3 * 0.3)
+        fm = ForwardModel(edges[:-1], edges[1:], model="diffusion", radiance_model="lambertian", r_min_mm=1e-3 * 0.3)
         got = fm.predict(stack) / float(normal_transmittance(stack.layers[0].eta))
         # the annulus average of the core's profile, by the midpoint rule on a fine grid
         fine = np.linspace(0.0, 12.0, 12001)
         mid = 0.5 * (fine[1:] + fine[:-1])
-        R = reflectance(stack, mid)
+        R = reflectance(stack, mid, model="diffusion")
         w = mid * np.diff(fine)
         ref = np.stack([np.add.reduceat(R[c] * w, np.arange(0, 12000, 200)) for c in range(3)])
         ref /= 0.5 * (edges[1:] ** 2 - edges[:-1] ** 2)
@@ -175,7 +175,7 @@ def test_radiance_model_against_monte_carlo_angular_radiance(mc_skin2):
     sel = (mid[None, :] >= stack.layers[0].mfp[:, None]) & (mid[None, :] <= 6 * stack.layers[0].mfp[:, None])
 
     def level(source, model):
-        fm = ForwardModel(e[:-1], e[1:], radiance_model=model, source=source, r_min_mm=1e-3)
+        fm = ForwardModel(e[:-1], e[1:], model="diffusion", radiance_model=model, source=source, r_min_mm=1e-3)
         M = fm.predict(stack)
         return np.array([M[c, sel[c]].sum() / Qmc[c, sel[c]].sum() for c in range(3)])
 

@@ -40,7 +40,9 @@ def _fit(profile, **kw):
 
 @pytest.fixture(scope="module")
 def fits(apple_profile):
-    return {src: _fit(apple_profile, source=src) for src in ("point", "extended")}
+    out = {src: _fit(apple_profile, model="diffusion", source=src) for src in ("point", "extended")}
+    out["exact"] = _fit(apple_profile)
+    return out
 
 
 def _errors(res):
@@ -71,3 +73,15 @@ def test_point_source_model_error(fits):
     assert np.all((ea > 0) & (ea < 0.8)), ea
     es_ext, _ = _errors(fits["extended"])
     assert np.all(np.abs(es_ext) < np.abs(es)), (es_ext, es)
+
+
+def test_exact_model_recovers_the_truth(fits):
+    # the same capture fitted with the default, exact model (tables + single scattering, the synthetic camera's
+    # 15-degree exit cone): no model error is left, only the capture's noise (60k packets in the Monte Carlo
+    # that made it); printed for the record
+    res = fits["exact"]
+    assert res.radiance_model == "exact"
+    es, ea = _errors(res)
+    print("exact model: sigma_s' errors", es, "sigma_a errors", ea)
+    es_point, ea_point = _errors(fits["point"])
+    assert np.all(np.abs(es) < np.abs(es_point)) and np.all(np.abs(ea) < np.abs(ea_point)), (es, ea)

@@ -50,18 +50,19 @@ GIO_R_TOTAL = 0.2600  # incl. the specular 0.04
 # alone would test Giovanelli's approximation, not the simulator.
 GIO_REF_ERR = 0.0017
 
-FAST_PHOTONS = 100_000  # per channel; the three channels pool to 3e5
-SLOW_PHOTONS = 1_000_000  # per channel; 3e6 pooled
+FAST_PHOTONS = 300_000  # per channel; a grey material traces one channel, so this is the run's photon count
+SLOW_PHOTONS = 3_000_000
 
 
 def _pooled(value, stderr):
-    """Mean of the three channels and its standard error.
+    """The value of a grey material's channels and its standard error.
 
-    The channels are independent simulations (separate random streams) of
-    identical coefficients here, so they pool like one run of 3 N photons.
+    A grey material traces one channel and copies it to the other two
+    (simulate's docstring), so the three are one run, not three to pool.
     """
     value, stderr = np.asarray(value), np.asarray(stderr)
-    return float(value.mean()), float(np.sqrt(np.sum(stderr**2)) / 3.0)
+    assert np.all(value == value[0]), "a grey material's channels are one traced channel"
+    return float(value[0]), float(stderr[0])
 
 
 def _check_within(name, got, err, ref, ref_err):
@@ -234,15 +235,20 @@ def test_reproducible():
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert not np.array_equal(a.R, c.R)
     assert not np.array_equal(a.diffuse_reflectance, c.diffuse_reflectance)
-    # the channels are separate random streams, not copies of one
+    # a grey material is traced once and copied; channels that differ are separate random streams
     same = mc.simulate(VDH, 2_000, seed=1)
-    assert len(set(same.diffuse_reflectance.tolist())) == 3
+    assert len(set(same.diffuse_reflectance.tolist())) == 1
+    assert same.n_scattering_events[0] > 0 and np.all(same.n_scattering_events[1:] == 0)
+    layer = VDH.layers[0]
+    two = mc.simulate(LayerStack((layer.replace(sigma_a=[1.0, 1.0, 1.1]),)), 2_000, seed=1)
+    assert two.diffuse_reflectance[0] == two.diffuse_reflectance[1] != two.diffuse_reflectance[2]
+    np.testing.assert_array_equal(two.R[0], same.R[0])  # channel 0 draws the same stream either way
 
 
 def test_progress_is_reported():
     seen = []
-    mc.simulate(VDH, 40_000, seed=0, progress=seen.append)  # 3 batches per channel
-    assert len(seen) == 9
+    mc.simulate(VDH, 40_000, seed=0, progress=seen.append)  # 3 batches of the one channel a grey slab traces
+    assert len(seen) == 3
     assert all(0 < a < b for a, b in zip(seen, seen[1:]))
     assert seen[-1] == 1.0
 

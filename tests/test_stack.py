@@ -104,7 +104,7 @@ def test_profile_integrates_to_total(name):
 def test_single_half_space_is_the_dipole():
     layer = preset_layer("skimmilk")
     r = np.linspace(0, 30, 301)
-    np.testing.assert_allclose(reflectance(LayerStack((layer,)), r), dipole.reflectance(r, layer), rtol=1e-3)
+    np.testing.assert_allclose(reflectance(LayerStack((layer,)), r, model="diffusion"), dipole.reflectance(r, layer), rtol=1e-3)
     assert np.all(transmittance(LayerStack((layer,)), r) == 0)
 
 
@@ -124,7 +124,8 @@ def test_optically_thick_layer_hides_what_is_below():
     eff = effective_layers(stack)
     assert len(eff) == 1 and math.isinf(eff[0][0].thickness)
     r = np.linspace(0, 5, 51)
-    np.testing.assert_allclose(reflectance(stack, r), dipole.reflectance(r, top.replace(thickness=np.inf)), rtol=1e-3)
+    np.testing.assert_allclose(reflectance(stack, r, model="diffusion"), dipole.reflectance(r, top.replace(thickness=np.inf)),
+                               rtol=1e-3)
     assert np.all(transmittance(stack, r) == 0)
     # a thinner layer is not short-cut
     assert len(effective_layers(LayerStack((top.replace(thickness=5.0), preset_layer("ketchup"))))) == 2

@@ -248,7 +248,7 @@ def test_edge_response_deep_in_light_is_total_reflectance():
     stack = LayerStack.preset("skin1")
     r, R, _ = grid_profiles(stack)
     E = edge_response(r, R, [-200.0])[:, 0]
-    np.testing.assert_allclose(E, total_reflectance(stack), rtol=1e-4)  # QFHT/log-grid quadrature
+    np.testing.assert_allclose(E, total_reflectance(stack, model="diffusion"), rtol=1e-4)  # QFHT/log-grid quadrature
     # and at the edge itself, half of it
     np.testing.assert_allclose(edge_response(r, R, [0.0])[:, 0], 0.5 * E, rtol=1e-9)
 
@@ -277,7 +277,7 @@ def _edge_error(stack, basis_of):
     out = {}
     for name, make in basis_of.items():
         b = make(r_max)
-        Ea = b.edge_response(b.project(rs, reflectance(stack, rs)), s)
+        Ea = b.edge_response(b.project(rs, reflectance(stack, rs, model="diffusion")), s)
         out[name] = np.max(np.abs(Ea - E), axis=1) / np.max(E, axis=1)
     return out
 

@@ -74,7 +74,7 @@ class _Material:
         # the exact profile's fine grid plus both sides of every cell edge (the jumps)
         rr = np.sort(np.concatenate([self.r_l1, inner, inner, [self.r_max]]))
         approx = basis.reconstruct(basis.coefficients(v), rr)
-        return edge, energy_l1_error(approx, reflectance(self.stack, rr), rr)
+        return edge, energy_l1_error(approx, reflectance(self.stack, rr, model="diffusion"), rr)
 
 
 def basis_functions(run) -> Section:

@@ -54,8 +54,12 @@ def register(sub) -> None:
     rel.add_argument("--absolute", action="store_true", help="treat the profile as calibrated even without a finite scale")
     p.add_argument("--scale", choices=("shared", "rgb"), default="shared",
                    help="form of the unknown scale of a relative profile: one factor, or one per channel")
+    p.add_argument("--model", choices=("auto", "exact", "diffusion"), default="auto",
+                   help="forward model: exact (the tabulated Monte Carlo of a half-space, single scattering included), "
+                        "diffusion, or auto (exact where it exists: a half-space template; default)")  # fmt: skip
     p.add_argument("--radiance-model", choices=RADIANCE_MODELS, default="exitance",
-                   help="how the camera's radiance follows from the diffusion fluence and flux (default exitance)")
+                   help="how the camera's radiance follows from the diffusion fluence and flux, where diffusion serves "
+                        "(default exitance)")  # fmt: skip
     p.add_argument("--layer-model", choices=("diffusion", "auto", "thin"), default="diffusion",
                    help="the core's model of finite layers (default diffusion: the multipole; see fit_profile)")
     p.add_argument("--source", choices=SOURCES, default="point",
@@ -66,8 +70,9 @@ def register(sub) -> None:
                    help="nlopt local stage (default bobyqa)")
     p.add_argument("--r-min", type=float, metavar="MM", help="leave out bins closer to the beam than this")
     p.add_argument("--r-max", type=float, metavar="MM", help="leave out bins farther than this")
-    p.add_argument("--r-min-mfp", type=float, default=1.0, metavar="K",
-                   help="leave out bins within K transport mean free paths of the beam, as fitted (default 1; 0 keeps them)")
+    p.add_argument("--r-min-mfp", type=float, default=None, metavar="K",
+                   help="leave out bins within K transport mean free paths of the beam, as fitted (0 keeps them; "
+                        "default: 1 under diffusion, 0 under the exact model)")  # fmt: skip
     p.add_argument("--min-snr", type=float, default=MIN_SNR, metavar="S", help=f"lowest Q/stderr of a fitted bin (default {MIN_SNR:g})")
     p.add_argument("--seed", type=int, default=0, help="seed of the stochastic global stage")
     p.add_argument("--max-evaluations", type=int, metavar="N",
@@ -137,9 +142,10 @@ def _options(args) -> dict:
     bounds = dict(bounds, **_parse_bounds(args.bounds))
     absolute = True if args.absolute else (False if args.relative else None)
     return dict(template=template, free=free, bounds=bounds, absolute=absolute, scale=args.scale,
-                radiance_model=args.radiance_model, layer_model=args.layer_model, source=args.source, global_algorithm=args.global_algorithm,
-                local_algorithm=args.local_algorithm, r_min_mm=args.r_min, r_max_mm=args.r_max,
-                r_min_mfp=args.r_min_mfp or None, min_snr=args.min_snr, seed=args.seed,
+                model=args.model, radiance_model=args.radiance_model, layer_model=args.layer_model, source=args.source,
+                global_algorithm=args.global_algorithm, local_algorithm=args.local_algorithm, r_min_mm=args.r_min,
+                r_max_mm=args.r_max, r_min_mfp="auto" if args.r_min_mfp is None else (args.r_min_mfp or None),
+                min_snr=args.min_snr, seed=args.seed,
                 local_evaluations=args.max_evaluations)  # fmt: skip
 
 

@@ -19,7 +19,9 @@ def register(sub) -> None:
         description=(
             "Print the total diffuse reflectance (and transmittance of a finite stack) per "
             "channel, and optionally write R(r) as CSV and a log-scale plot. Radii in mm, "
-            "R(r) in mm^-2 per unit power entering the surface."
+            "R(r) in mm^-2 per unit power entering the surface; with --view-deg also "
+            "Q(r) = pi L / P, the radiance a camera sees per unit incident power. The model "
+            "that served each layer is printed and written."
         ),
     )
     add_material_args(p)
@@ -33,7 +35,17 @@ def register(sub) -> None:
         "in the most translucent channel)",
     )
     p.add_argument("--samples", type=int, default=4096, metavar="N", help="radii written, evenly spaced (default 4096)")
-    p.add_argument("--method", choices=("qfht", "fftlog"), default="qfht", help="inverse Hankel transform")
+    p.add_argument("--method", choices=("qfht", "fftlog"), default="qfht",
+                   help="inverse Hankel transform of the diffusion model")  # fmt: skip
+    p.add_argument("--model", choices=profiles.MODELS, default="auto",
+                   help="exact (radiative transfer: the tabulated Monte Carlo of a half-space), diffusion (dipole, "
+                   "multipole, thin layer), or auto (exact where it exists; default)")  # fmt: skip
+    p.add_argument("--tolerance", type=float, default=0.02, metavar="REL",
+                   help="relative error a model may have for --model auto (default 0.02)")  # fmt: skip
+    p.add_argument("--view-deg", type=float, metavar="DEG",
+                   help="also write and plot Q(r) = pi L / P towards a camera at this angle from the normal")  # fmt: skip
+    p.add_argument("--compare", action="store_true",
+                   help="overlay (and write) the other model: diffusion under exact, exact under diffusion")  # fmt: skip
     p.add_argument(
         "--basis",
         type=int,
@@ -59,12 +71,22 @@ def run(args) -> int:
         raise ValueError(f"--r-max must be a positive number of mm, got {args.r_max}")
     if args.basis is not None and not (1 <= args.basis <= 256):
         raise ValueError(f"--basis must be a number of functions in 1..256, got {args.basis}")
+    if not (0.0 < args.tolerance < 1.0):
+        raise ValueError(f"--tolerance must be a relative error in (0, 1), got {args.tolerance}")
+    if args.view_deg is not None and not (0.0 <= args.view_deg < 90.0):
+        raise ValueError(f"--view-deg must be an angle in [0, 90) degrees, got {args.view_deg}")
     stack = load_material(args)
+    kw = dict(model=args.model, tolerance=args.tolerance)
+    used = profiles.models_used(stack, args.model, tolerance=args.tolerance)
+    other = "diffusion" if used[0][0].startswith("exact") else "exact"
+    if args.compare and other == "exact" and profiles.models_used(stack, "exact")[0][0] != "exact (tables)":
+        raise ValueError(f"--compare: {profiles.models_used(stack, 'exact')[0][0]}, so there is nothing to compare")
 
-    R_tot = profiles.total_reflectance(stack)
-    T_tot = profiles.total_transmittance(stack)
+    R_tot = profiles.total_reflectance(stack, **kw)
+    T_tot = profiles.total_transmittance(stack, **kw)
     r99 = profiles.energy_radius(stack, 0.999)
     print(f"material: {stack.label}")
+    print("model: " + "; ".join(f"layer {i + 1}: {_channels_text(u)}" for i, u in enumerate(used)))
     for i, layer in enumerate(stack.layers):
         thick = "semi-infinite" if layer.semi_infinite else f"{layer.thickness:g} mm"
         print(
@@ -91,9 +113,21 @@ def run(args) -> int:
         return 0
     r_max = args.r_max if args.r_max is not None else float(np.max(r99))
     r = np.linspace(0.0, r_max, args.samples)
-    R = profiles.reflectance(stack, r, method=args.method)
+    R = profiles.reflectance(stack, r, method=args.method, **kw)
     finite = not stack.semi_infinite
-    T = profiles.transmittance(stack, r, method=args.method) if finite else None
+    T = profiles.transmittance(stack, r, method=args.method, **kw) if finite else None
+    extra_cols: list[tuple[str, np.ndarray, str]] = []
+    if args.compare:
+        extra_cols.append((f"R_{other}", profiles.reflectance(stack, r, method=args.method, model=other), "--"))
+    if args.view_deg is not None:
+        Q = profiles.radiance(stack, r, view_deg=args.view_deg, **kw)
+        extra_cols.append((f"Q_view{args.view_deg:g}", Q, "-."))
+        peak = profiles.radiance_peak(stack, view_deg=args.view_deg, **kw)
+        if np.any(peak > 0):
+            print("  single scattering leaving at r = 0 (int Q dA): " + ", ".join(f"{p:.4g}" for p in peak))
+        if args.compare:
+            Qo = profiles.radiance(stack, r, view_deg=args.view_deg, model=other)
+            extra_cols.append((f"Q_view{args.view_deg:g}_{other}", Qo, ":"))
     if args.basis is not None:
         inside = r <= basis.edges_mm[-1]
         approx = np.zeros_like(R)
@@ -106,15 +140,28 @@ def run(args) -> int:
             header += "," + ",".join(f"T_{c}_per_mm2" for c in "rgb")
         if approx is not None:
             header += "," + ",".join(f"R_basis{args.basis}_{c}_per_mm2" for c in "rgb")
+        for name, arr, _ in extra_cols:
+            cols += list(arr)
+            header += "," + ",".join(f"{name}_{c}_per_mm2" for c in "rgb")
+        footer = "model: " + "; ".join(f"layer {i + 1}: {_channels_text(u)}" for i, u in enumerate(used))
         with atomic_path(out) as tmp:
-            np.savetxt(tmp, np.column_stack(cols), delimiter=",", header=header, comments="", fmt="%.9g")
+            np.savetxt(tmp, np.column_stack(cols), delimiter=",", header=header, comments="", fmt="%.9g",
+                       footer="# " + footer)  # fmt: skip
         print(f"wrote {out}")
     if plot is not None:
         with atomic_path(plot) as tmp:
-            extra = [(f"{args.basis_kind} {args.basis}", approx, ":")] if approx is not None else None
-            plot_profile(tmp, stack, r, R, T, extra=extra)
+            extra = [(f"{args.basis_kind} {args.basis}", approx, ":")] if approx is not None else []
+            extra += [(name.replace("_", " "), arr, ls) for name, arr, ls in extra_cols]
+            plot_profile(tmp, stack, r, R, T, extra=extra, model=_channels_text(used[0]))
         print(f"wrote {plot}")
     return 0
+
+
+def _channels_text(per_channel: list[str]) -> str:
+    """One model name, or 'R: ..., G: ..., B: ...' when the channels differ."""
+    if len(set(per_channel)) == 1:
+        return per_channel[0]
+    return ", ".join(f"{c}: {m}" for c, m in zip(CHANNELS, per_channel))
 
 
 def _edge_errors(basis, coeffs, grid, stack) -> np.ndarray:
@@ -127,7 +174,7 @@ def _edge_errors(basis, coeffs, grid, stack) -> np.ndarray:
     return np.max(np.abs(approx - exact), axis=1) / np.max(np.abs(exact), axis=1)
 
 
-def plot_profile(path, stack, r, R, T=None, *, extra=None) -> None:
+def plot_profile(path, stack, r, R, T=None, *, extra=None, model: str | None = None) -> None:
     """Log-scale R(r) (and T(r)) per channel, the layers named in the title.
 
     ``extra``: optional list of (label, (3, n) array, linestyle) overlays.
@@ -150,8 +197,8 @@ def plot_profile(path, stack, r, R, T=None, *, extra=None) -> None:
             ax.semilogy(r, np.maximum(arr[c], floor * 0.1), color=col, lw=1.0, ls=ls, label=f"{label} ({'RGB'[c]})")
     ax.set_ylim(bottom=floor)
     ax.set_xlabel("r (mm)")
-    ax.set_ylabel("R(r), T(r)  (mm$^{-2}$)")
-    ax.set_title(stack.label, fontsize=10)
+    ax.set_ylabel("R(r), T(r), Q(r)  (mm$^{-2}$)")
+    ax.set_title(stack.label + (f"  [{model}]" if model else ""), fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
     fig.tight_layout()

@@ -550,7 +550,7 @@ class EditPath:
     def cell_values(self, stack: LayerStack) -> "EditResult":
         """The stack's profile on the basis's cells, with timings."""
         t0 = time.perf_counter()
-        R = reflectance(stack, self.r_mm)
+        R = reflectance(stack, self.r_mm, model="diffusion")  # what the renderer draws
         t1 = time.perf_counter()
         values = self.basis.cell_values(self.basis.project(self.r_mm, R))
         t2 = time.perf_counter()
@@ -562,7 +562,7 @@ class EditPath:
         when the material spreads light beyond the basis's r_max."""
         e2 = np.asarray(self.basis.edges_mm, dtype=float) ** 2
         held = np.pi * np.asarray(values) @ np.diff(e2)
-        total = np.asarray(total_reflectance(stack), dtype=float)
+        total = np.asarray(total_reflectance(stack, model="diffusion"), dtype=float)
         return np.where(total > 0, held / np.where(total > 0, total, 1.0), 1.0)
 
 

@@ -1,0 +1,254 @@
+"""The exact half-space model: speed beside the dipole, accuracy against independent Monte Carlo runs,
+the tables' interpolation error, and an accuracy map of diffusion against it.
+
+Run by hand (several minutes on 2 cores; --quick for a short version):
+
+    .venv/bin/python benchmarks/bench_exact.py --out benchmarks/reports/exact [--photons 2000000]
+    [--check-run /path/to/g0.600.npz]
+
+Sections of the report (``README.md`` in --out, with ``accuracy_map.png``):
+
+1. speed: ``radiance(model="exact")`` of an RGB half-space at 4096 radii, median
+   of 50 calls, beside the diffusion model's radiance and the dipole's R(r)
+   measured in the same run (ratios);
+2. accuracy against :func:`layerlux.profiles.montecarlo.simulate` (MCML rules,
+   all-or-none Fresnel, absorption by weight: another code path than the
+   tables' generator) with other seeds: Q in the [0, 15] degree exit bin, on
+   radial bins of 0.05-30 transport mean free paths where the reference's
+   noise is under 1 %;
+3. interpolation: the tables' g interpolation against a direct simulation at
+   g = 0.6 (``--check-run``, made by ``scripts/make_halfspace_tables.py run --g
+   0.6``), and the index interpolation leave-one-out at eta = 1.4;
+4. the accuracy map: |diffusion / exact - 1| of Q at view 0 over reduced
+   albedo x eta x radius.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import machine, median_time  # noqa: E402
+
+from layerlux.profiles import Layer, LayerStack, exact, montecarlo, radiance, reflectance  # noqa: E402
+from layerlux.profiles.fresnel import normal_transmittance  # noqa: E402
+
+
+def _stack(ap, eta, g=0.0, ssp=1.0):
+    sa = ssp * (1.0 - ap) / ap
+    return LayerStack((Layer(sa, ssp, eta, math.inf, g=g, name=f"a'={ap:g} eta={eta:g} g={g:g}"),))
+
+
+def speed(lines):
+    stack = LayerStack.preset("skin1")
+    r = np.linspace(0.0, 20.0, 4096)
+    t_exact = median_time(lambda: radiance(stack, r, model="exact"), repeat=50, warmup=3)
+    t_diff_q = median_time(lambda: radiance(stack, r, model="diffusion"), repeat=20, warmup=2)
+    t_dipole = median_time(lambda: reflectance(stack, r, model="diffusion"), repeat=50, warmup=3)
+    g_stack = LayerStack((stack.layers[0].replace(g=0.62, eta=1.37),))
+    t_interp = median_time(lambda: radiance(g_stack, r, model="exact"), repeat=50, warmup=3)
+    lines += [
+        "## 1. Speed: RGB half-space at 4096 radii", "",
+        "| call | median | ratio to the dipole's R(r) |", "| --- | --- | --- |",
+        f"| `radiance(skin1, model='exact')` (eta 1.3, g 0: one index node, one g node) | {1e3 * t_exact:.3f} ms | {t_exact / t_dipole:.2f} |",
+        f"| `radiance(..., model='exact')` at eta 1.37, g 0.62 (4 index x 2 g nodes) | {1e3 * t_interp:.3f} ms | {t_interp / t_dipole:.2f} |",
+        f"| `radiance(skin1, model='diffusion')` (Kienle-Patterson exitance, one inverse QFHT) | {1e3 * t_diff_q:.3f} ms | {t_diff_q / t_dipole:.2f} |",
+        f"| `reflectance(skin1, model='diffusion')` (the dipole, in space) | {1e3 * t_dipole:.3f} ms | 1.00 |",
+        "",
+    ]  # fmt: skip
+    return t_exact
+
+
+CASES = [  # (reduced albedo, eta, g)
+    (0.05, 1.0, 0.0), (0.3, 1.4, 0.0), (0.7, 1.3, 0.0), (0.9, 1.0, 0.0), (0.9, 1.4, 0.0), (0.99, 1.3, 0.0),
+    (0.999, 1.5, 0.0), (0.9, 1.4, 0.5), (0.99, 1.3, 0.75), (0.95, 1.4, 0.9), (0.9, 1.33, 0.6), (0.98, 1.55, 0.0),
+]  # fmt: skip
+
+
+def _bin_average(stack, edges, cone_deg):
+    sub = (np.arange(16) + 0.5) / 16
+    rs = (edges[:-1, None] + np.diff(edges)[:, None] * sub[None, :]).ravel()
+    q = radiance(stack, rs, cone_deg=cone_deg, model="exact")[0].reshape(-1, 16)
+    return (q * rs.reshape(-1, 16)).sum(axis=1) / rs.reshape(-1, 16).sum(axis=1)
+
+
+def accuracy(lines, photons, seed):
+    lines += [
+        f"## 2. Against the independent Monte Carlo ({photons:.3g} packets per case, seed {seed})", "",
+        "Q = pi L / P in the [0, 15] degree exit bin; radial bins of width 0.1 transport mean free path, "
+        "from 0.05 to 30 mfp (or 12 diffusion lengths), where the reference's standard error is under 1 %.", "",
+        "| a' | eta | g | bins | median abs error | worst | median, dipole read as Lambertian (T_n R_d / pi x pi) |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]  # fmt: skip
+    allerr = []
+    for ap, eta, g in CASES:
+        stack = _stack(ap, eta, g)
+        # sigma_t' = 1 mm^-1, so mm are transport mean free paths; the MC bins uniformly: 0.1 mfp
+        st_tr = math.sqrt(3.0 * (1.0 - ap))
+        r_max = min(30.0, 12.0 / max(st_tr, 1e-3))
+        n_r = max(10, int(round(r_max / 0.1)))
+        t0 = time.time()
+        res = montecarlo.simulate(stack, photons, seed=seed, r_max_mm=r_max, n_r=n_r, n_theta=6)
+        L, Le = res.radiance("R")
+        qmc, qe = math.pi * L[0, :, 0], math.pi * Le[0, :, 0]
+        qx = _bin_average(stack, res.r_edges_mm, 15.0)
+        ok = (qe < 0.01 * qmc) & (res.r_mm >= 0.05) & (qmc > 0)
+        rel = np.abs(qx[ok] / qmc[ok] - 1.0)
+        dip = float(normal_transmittance(eta)) * reflectance(stack, res.r_mm[ok], model="diffusion")[0]
+        dip_err = np.median(np.abs(dip / qmc[ok] - 1.0)) if ok.any() else math.nan
+        allerr.extend(rel.tolist())
+        med = f"{100 * np.median(rel):.2f} %" if ok.any() else "-"
+        worst = f"{100 * np.max(rel):.2f} %" if ok.any() else "-"
+        lines.append(f"| {ap:g} | {eta:g} | {g:g} | {ok.sum()} | {med} | {worst} | {100 * dip_err:.0f} % |")
+        print(f"case a'={ap} eta={eta} g={g}: {ok.sum()} bins, median {med}, worst {worst} ({time.time() - t0:.0f} s)",
+              flush=True)  # fmt: skip
+    a = np.array(allerr)
+    lines += ["", f"All bins: {a.size}, median {100 * np.median(a):.2f} %, 95th percentile {100 * np.percentile(a, 95):.2f} %, "
+              f"worst {100 * np.max(a):.2f} %.", ""]  # fmt: skip
+
+
+def interpolation(lines, check_run):
+    from layerlux.profiles.halfspace_mc import load_run
+
+    tab = exact.table()
+    lines += ["## 3. Interpolation between the table's nodes", ""]
+    if check_run:
+        run = load_run(check_run)
+        g = run.g
+        lines += [
+            f"g = {g:g} is not a node ({tab.g.tolist()}); a direct simulation of it ({run.n_packets:.3g} packets, seed "
+            f"{run.seed}) against the tables' interpolation, flux R(r) at view-integrated moment 0, radii 0.05-20 "
+            "transport mfp where the direct run's noise (8 groups) is under 2 %:", "",
+            "| eta | a' | median abs diff | worst |", "| --- | --- | --- | --- |",
+        ]  # fmt: skip
+        for ei, eta in enumerate(run.etas):
+            if eta not in (1.0, 1.4, 1.6):
+                continue
+            for ap in (0.5, 0.9, 0.99):
+                a = ap / (1.0 - g + g * ap)
+                sa, ssp = 1.0 - ap, ap  # sigma_t' = 1
+                # the direct run's R(r) on its own bins: mass per reduced annulus -> per unit area
+                from layerlux.profiles.halfspace_mc import count_bins
+
+                e = count_bins(run.grid.n_max(g)).astype(float)
+                lo, hi = e[:-1] - 0.5, e[1:] - 0.5
+                nmid = np.sqrt(lo * hi)
+                w = a**nmid
+                w[: 15] = a ** e[:15]
+                mass = run.H[ei, :, :, 0] @ w
+                groups = run.H_groups_m0[:, ei] @ w
+                err = groups.std(axis=0, ddof=1) / math.sqrt(groups.shape[0])
+                xe = run.grid.x_edges
+                c_g = (1.0 - g) / (1.0 - a * g)
+                centres = np.sqrt(xe[1:-2] * xe[2:-1])
+                u = centres / c_g  # r sigma_t'
+                area = math.pi * (xe[2:-1] ** 2 - xe[1:-2] ** 2) / c_g**2
+                direct = mass[1:-1] / area
+                ours_bins = []
+                for lo_e, hi_e in zip(xe[1:-2] / c_g, xe[2:-1] / c_g):
+                    rr = np.geomspace(lo_e, hi_e, 9)
+                    v = exact.multiple(sa, ssp, float(eta), g, rr, None)
+                    ours_bins.append(np.trapezoid(v * rr, rr) / np.trapezoid(rr, rr))
+                ours = np.array(ours_bins)
+                ok = (u > 0.05) & (u < 20) & (err[1:-1] < 0.02 * mass[1:-1]) & (mass[1:-1] > 0)
+                d = np.abs(ours[ok] / direct[ok] - 1.0)
+                lines.append(f"| {eta:g} | {ap:g} | {100 * np.median(d):.2f} % | {100 * np.max(d):.2f} % |")
+        lines.append("")
+    # index: leave the node 1.4 out and interpolate it from the others
+    ei = int(np.argmin(np.abs(tab.etas - 1.4)))
+    others = [i for i in range(tab.etas.size) if i != ei]
+    lines += ["Index, leave-one-out: the node eta = 1.4 rebuilt by cubic interpolation from the other nodes "
+              f"({tab.etas[others].tolist()}), flux per radial bin, g = 0, radii 0.05-20 mfp:", "",
+              "| a' | median abs diff | worst |", "| --- | --- | --- |"]  # fmt: skip
+    from layerlux.profiles.exact import _lagrange
+
+    idx, wts = _lagrange(tab.etas[others], 1.4, 3)
+    x = tab.x_log_centres
+    for ap in (0.5, 0.9, 0.99, 0.999):
+        cw = tab.count_weights(0, ap)
+        ref = np.log(np.maximum(tab.H[0][ei, 1:-1, :, 0] @ cw, 1e-300))
+        est = sum(w * np.log(np.maximum(tab.H[0][others[i], 1:-1, :, 0] @ cw, 1e-300)) for i, w in zip(idx, wts))
+        ok = (x > 0.05) & (x < 20)
+        d = np.abs(np.exp(est[ok] - ref[ok]) - 1.0)
+        lines.append(f"| {ap:g} | {100 * np.median(d):.2f} % | {100 * np.max(d):.2f} % |")
+    lines.append("")
+
+
+def accuracy_map(lines, out: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    aps = np.array([0.05, 0.2, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999, 0.9999])
+    etas = (1.0, 1.3, 1.5)
+    u = np.geomspace(0.05, 30.0, 40)  # transport mean free paths
+    fig, axes = plt.subplots(1, len(etas), figsize=(13, 4), dpi=110, sharey=True)
+    lines += ["## 4. Accuracy map: diffusion (Kienle-Patterson exitance) against exact, Q at view 0", "",
+              "Median |Q_diffusion / Q_exact - 1| over the radii in each band (transport mean free paths), "
+              "g = 0; the plot has every radius.", "",
+              "| eta | a' | 0.05-0.5 mfp | 0.5-2 | 2-10 | 10-30 |", "| --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+    for ax, eta in zip(axes, etas):
+        err = np.zeros((aps.size, u.size))
+        for i, ap in enumerate(aps):
+            st = _stack(float(ap), eta)
+            qe = radiance(st, u, model="exact")[0]
+            qd = radiance(st, u, model="diffusion")[0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                err[i] = np.abs(qd / qe - 1.0)
+            bands = [(0.05, 0.5), (0.5, 2), (2, 10), (10, 30)]
+            cells = []
+            for lo, hi in bands:
+                m = (u >= lo) & (u < hi) & np.isfinite(err[i])
+                cells.append(f"{100 * np.median(err[i, m]):.0f} %" if m.any() else "-")
+            lines.append(f"| {eta:g} | {ap:g} | " + " | ".join(cells) + " |")
+        im = ax.pcolormesh(u, np.arange(aps.size), np.log10(np.clip(err, 1e-3, 10)), vmin=-3, vmax=1, cmap="magma")
+        ax.set_xscale("log")
+        ax.set_yticks(np.arange(aps.size), [f"{a:g}" for a in aps])
+        ax.set_xlabel("r (transport mean free paths)")
+        ax.set_title(f"eta = {eta:g}")
+        cs = ax.contour(u, np.arange(aps.size), err, levels=[0.02, 0.05, 0.2], colors=["w", "c", "y"], linewidths=1)
+        ax.clabel(cs, fmt=lambda v: f"{100 * v:.0f}%", fontsize=7)
+    axes[0].set_ylabel("reduced albedo a'")
+    fig.colorbar(im, ax=axes, label="log10 |diffusion / exact - 1|")
+    fig.suptitle("Where diffusion may be used: its error against the exact model (Q at view 0, g = 0)")
+    fig.savefig(out / "accuracy_map.png")
+    plt.close(fig)
+    lines += ["", "![accuracy map](accuracy_map.png)", ""]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="benchmarks/reports/exact")
+    ap.add_argument("--photons", type=int, default=2_000_000)
+    ap.add_argument("--seed", type=int, default=2027)
+    ap.add_argument("--check-run", help="a g*.npz run of scripts/make_halfspace_tables.py at a g between nodes")
+    ap.add_argument("--quick", action="store_true", help="speed, interpolation and the map only")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    tab = exact.table()
+    lines = ["# The exact half-space model", "",
+             f"Machine: {machine()}. Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} by "
+             "`benchmarks/bench_exact.py`.", "",
+             f"Tables: g nodes {tab.g.tolist()}, index nodes {tab.etas.tolist()}; "
+             + ", ".join(f"g {p['g']:g}: {p['packets']:.3g} packets" for p in tab.provenance["per_g"]) + ".", ""]  # fmt: skip
+    speed(lines)
+    if not args.quick:
+        accuracy(lines, args.photons, args.seed)
+    interpolation(lines, args.check_run)
+    accuracy_map(lines, out)
+    lines.append(f"Report made in {time.time() - t0:.0f} s.")
+    (out / "README.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,568 @@
+"""Exact radiative transfer of a half-space: the tabulated Monte Carlo.
+
+Units: r in mm, coefficients in mm^-1; flux profiles R(r) in mm^-2 per unit
+power *entering* the surface; the camera's quantity Q(r) = pi L(r) / P in
+mm^-2 per unit power *incident* on the sample (the Fresnel loss of the beam
+at entry included).  Outputs are (3, n), channel first.
+
+The model
+---------
+For a homogeneous half-space every length scales with 1 / sigma_t, and a
+history with n scattering events carries the weight a^n of the albedo.  The
+tables (:mod:`layerlux.profiles.halfspace_mc`, made by
+``scripts/make_halfspace_tables.py``) hold, per Henyey-Greenstein g and
+refractive index, the conservative medium's exits binned in reduced radius,
+in n and in five angular moments of the exit cosine in air.  For a material:
+
+1. multiple scattering (n >= 2): the bins are summed with the weights a^n
+   (averaged over each count bin), which is exact up to the tables' noise;
+   histories longer than the simulation's cut n_max are closed by their
+   diffusion asymptote (count density C n^-3/2 fixed by the mass the cut left,
+   a Gaussian lateral spread whose variance per event is measured in the last
+   octave of the table, and the angular distribution of that octave);
+2. the bins' annulus averages become point values by correcting each for the
+   local log slope and curvature of the profile, then a cubic in log r;
+3. the exit radiance towards a camera at mu_o is the least-squares
+   polynomial in mu_o (degree 5) that reproduces the five moments;
+4. index and g between the table's nodes: Lagrange interpolation of log Q at
+   equal reduced albedo a' = sigma_s' / sigma_t' and reduced radius
+   r sigma_t' (where the similarity relation makes the profiles nearly
+   alike), cubic in eta, linear in g;
+5. single scattering (n = 1) in closed form for the true g and eta: for a
+   camera at angle theta_o the once-scattered light leaves along the line
+   r = z tan(theta_i) of the camera's azimuth (ring average below); at
+   theta_o = 0 it all leaves at r = 0 (:func:`peak`).
+
+    Q_1(r) = a T_in T_F(mu_i) p(-mu_i) sigma_t^2 exp(-rho (1 + 1/mu_i) / tan theta_i)
+             / (2 eta^2 mu_i tan(theta_i) rho),                 rho = sigma_t r,
+
+with T_in, T_F the Fresnel transmittances at entry and exit and p the HG
+phase function per steradian.
+
+References
+----------
+S. Chandrasekhar, Radiative Transfer (1950), ch. III-IV (the H-function
+checks of the tests); A. Kienle, M. S. Patterson, Phys. Med. Biol. 41, 2221
+(1996) (one simulation for every albedo); P. Hanrahan, W. Krueger,
+SIGGRAPH 1993 (single scattering below a dielectric boundary).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+
+import numpy as np
+
+__all__ = ["HalfspaceTable", "table", "in_range", "multiple", "single", "single_flux", "peak", "totals"]
+
+TABLE_FORMAT = "layerlux.halfspace-table/1"
+#: nodes of the tail quadrature in ln n beyond the cut, and its span (n_max to n_max e^T)
+_TAIL_NODES, _TAIL_SPAN = 240, math.log(1e9)
+#: log bins at the low end whose slope extends the profile below the table
+_LOW_FIT = 4
+#: a relative level below which a table value counts as empty
+_EMPTY = 1e-300
+#: angular moments used to rebuild the radiance (a cubic in mu_o): against
+#: Chandrasekhar's H-function reflection law (eta 1, g 0, albedo 0.1-0.999,
+#: mu 0.3-1) the cubic is within 0.45%, while the quintic of all six moments
+#: the table holds amplifies their noise at mu = 1 to 2% (tests/test_exact.py)
+RADIANCE_MOMENTS = 4
+#: width (radial bins, 1/24 decade each) of the Gaussian that smooths the angular factor along the radius
+ANGLE_SMOOTHING = 2.0
+
+
+def _lagrange(nodes: np.ndarray, x: float, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices and weights of a Lagrange stencil of ``order`` + 1 nodes around x (fewer near the ends)."""
+    n = nodes.size
+    k = min(order + 1, n)
+    i = int(np.searchsorted(nodes, x))
+    lo = max(0, min(i - (k + 1) // 2, n - k))
+    idx = np.arange(lo, lo + k)
+    exact = np.nonzero(np.isclose(nodes[idx], x, rtol=0, atol=1e-12))[0]
+    if exact.size:
+        return idx[exact[:1]], np.ones(1)
+    xs = nodes[idx]
+    w = np.ones(k)
+    for a in range(k):
+        for b in range(k):
+            if a != b:
+                w[a] *= (x - xs[b]) / (xs[a] - xs[b])
+    return idx, w
+
+
+@dataclass(frozen=True, eq=False)
+class HalfspaceTable:
+    """The tables of one file, ready to evaluate (see the module notes)."""
+
+    g: np.ndarray  # (G,)
+    etas: np.ndarray  # (E,)
+    x_edges: np.ndarray  # (X + 1,)
+    n_edges: tuple  # G arrays of count-bin edges
+    H: tuple  # G arrays (E, X, NB_g, M) float64: exit mass x mu^m per entering packet
+    tail_c: np.ndarray  # (G, E) C of the n^-3/2 tail
+    tail_kappa: np.ndarray  # (G, E) <x^2> / n of the tail, reduced units
+    tail_ang: np.ndarray  # (G, E, M) angular moments of the tail, normalised to m = 0
+    n_max: np.ndarray  # (G,) int
+    provenance: dict
+
+    @property
+    def n_moments(self) -> int:
+        return self.H[0].shape[-1]
+
+    @property
+    def x_log_centres(self) -> np.ndarray:
+        e = self.x_edges[1:-1]
+        return np.sqrt(e[:-1] * e[1:])
+
+    @property
+    def dln_x(self) -> float:
+        return float(math.log(self.x_edges[2] / self.x_edges[1]))
+
+    @classmethod
+    def from_npz(cls, path) -> "HalfspaceTable":
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+        if str(d.get("format")) != TABLE_FORMAT:
+            raise ValueError(f"{path} is not a {TABLE_FORMAT} file")
+        x_lo, x_hi, per_dec = float(d["x_lo"]), float(d["x_hi"]), int(d["per_decade"])
+        dln = math.log(10.0) / per_dec
+        n_log = int(round(math.log(x_hi / x_lo) / dln))
+        x_edges = np.concatenate([[0.0], x_lo * np.exp(dln * np.arange(n_log + 1)), [np.inf]])
+        gs = d["g"].astype(float)
+        Hs, edges_l, nmax = [], [], []
+        G, E = gs.size, d["etas"].size
+        M = d["H"].shape[-1]
+        tail_c = np.zeros((G, E))
+        tail_k = np.zeros((G, E))
+        tail_a = np.zeros((G, E, M))
+        for i in range(G):
+            e = d["n_edges"][i]
+            e = e[e >= 0]
+            nb = e.size - 1
+            H = d["H"][i, :, :, :nb].astype(np.float64)
+            Hs.append(H)
+            edges_l.append(e)
+            n_max = int(e[-1] - 1)
+            nmax.append(n_max)
+            # the tail: its mass fixes C; the last octave gives its spread and its angles
+            last = slice(max(nb - 6, 0), nb)
+            nbar = np.sqrt(e[:-1] * (e[1:] - 1.0))[last]
+            m0 = H[:, :, last, 0].sum(axis=1)  # (E, 6)
+            rho2 = d["rho2"][i, :, last]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                kappa_rho = rho2.sum(axis=1) / (m0 * nbar).sum(axis=1)
+                ang = H[:, :, last, :].sum(axis=(1, 2)) / m0.sum(axis=1)[:, None]
+            tail_c[i] = 0.5 * d["truncated"][i] * math.sqrt(n_max + 0.5)
+            tail_k[i] = kappa_rho * (1.0 - gs[i]) ** 2
+            tail_a[i] = np.nan_to_num(ang)
+        prov = json.loads(str(d["provenance"]))
+        return cls(gs, d["etas"].astype(float), x_edges, tuple(edges_l), tuple(Hs), tail_c, tail_k, tail_a,
+                   np.array(nmax), prov)  # fmt: skip
+
+    # -- one node -------------------------------------------------------------------
+    def count_weights(self, gi: int, a: float) -> np.ndarray:
+        """Mean of a^n over each count bin of g node ``gi``, with the n^-3/2 density of returns, (NB,)."""
+        e = self.n_edges[gi].astype(float)
+        lo, hi = e[:-1] - 0.5, e[1:] - 0.5
+        if a <= 0.0:
+            return np.zeros(lo.size)
+        c = -math.log(a)
+        x, w = _GL4
+        n = 0.5 * (lo + hi)[:, None] + 0.5 * (hi - lo)[:, None] * x[None, :]
+        dens = n**-1.5
+        out = (w * dens * np.exp(-c * n)).sum(axis=1) / (w * dens).sum(axis=1)
+        single = e[1:] - e[:-1] == 1  # bins of one n: exact
+        out[single] = np.exp(-c * e[:-1][single])
+        return out
+
+    @lru_cache(maxsize=256)
+    def _projected(self, gi: int, ei: int, key) -> np.ndarray:
+        """The table projected on a view, (X, NB): the flux tally times an angular factor smoothed in radius.
+
+        The angular shape of the exit light changes slowly with radius, while
+        its polynomial's value at one cosine amplifies the moments' noise
+        (most at mu = 1); so the factor (projected / flux) is taken from the
+        moments smoothed along ln x by a Gaussian of ANGLE_SMOOTHING bins,
+        and the flux itself is left as tallied.
+        """
+        H = self.H[gi][ei]
+        q = _q_vector(key, self.n_moments)
+        if key is None:
+            return np.ascontiguousarray(H[..., 0])
+        from scipy.ndimage import gaussian_filter1d
+
+        Hs = gaussian_filter1d(H, ANGLE_SMOOTHING, axis=0, mode="nearest")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            factor = np.where(Hs[..., 0] > 0, (Hs @ q) / Hs[..., 0], 0.0)
+        return np.ascontiguousarray(H[..., 0] * np.maximum(factor, 0.0))
+
+    @lru_cache(maxsize=64)
+    def _tail_matrix(self, gi: int, ei: int) -> tuple[np.ndarray, np.ndarray]:
+        """(n_k (K,), P (K, X)): tail quadrature nodes and the Rayleigh mass of every radial bin at each."""
+        t = np.linspace(0.0, _TAIL_SPAN, _TAIL_NODES)
+        n = (self.n_max[gi] + 0.5) * np.exp(t)
+        kap = self.tail_kappa[gi, ei]
+        cdf = -np.expm1(-(self.x_edges[None, :] ** 2) / (kap * n[:, None]))
+        cdf[:, -1] = 1.0
+        return n, np.diff(cdf, axis=1)
+
+    def tail_weights(self, gi: int, ei: int, a: float) -> tuple[np.ndarray, np.ndarray]:
+        """(n_k, weight_k): trapezoid weights of the tail mass C a^n n^-3/2 dn on the quadrature nodes."""
+        n, _ = self._tail_matrix(gi, ei)
+        dt = _TAIL_SPAN / (_TAIL_NODES - 1)
+        with np.errstate(under="ignore"):
+            w = self.tail_c[gi, ei] * np.exp(n * math.log(a)) * n**-0.5 * dt if a > 0 else np.zeros_like(n)
+        w[0] *= 0.5
+        w[-1] *= 0.5
+        return n, w
+
+    def bin_mass(self, gi: int, ei: int, a: float, q: np.ndarray, key="unkeyed") -> np.ndarray:
+        """Exit mass of every radial bin, projected on the angular vector q (M,), (X,).
+
+        ``key`` names q so that the projected table is cached (any hashable; "unkeyed" computes it afresh).
+        """
+        Hq = self._projected(gi, ei, key) if key != "unkeyed" else self.H[gi][ei] @ q
+        mass = Hq @ self.count_weights(gi, a)
+        _, P = self._tail_matrix(gi, ei)
+        _, w = self.tail_weights(gi, ei, a)
+        mass = mass + (w @ P) * float(self.tail_ang[gi, ei] @ q)
+        return mass
+
+    def tail_density(self, gi: int, ei: int, a: float, x: np.ndarray) -> np.ndarray:
+        """The tail's exit density per unit reduced area at radii x (no angular factor), (n,)."""
+        n, w = self.tail_weights(gi, ei, a)
+        kap = self.tail_kappa[gi, ei]
+        var = kap * n
+        return (w / (np.pi * var)) @ np.exp(-(x[None, :] ** 2) / var[:, None])
+
+
+_x4, _w4 = np.polynomial.legendre.leggauss(4)
+_GL4 = (_x4, _w4)
+
+
+def _table_path():
+    return resources.files("layerlux.profiles.data").joinpath("halfspace_tables.npz")
+
+
+@lru_cache(maxsize=1)
+def table() -> HalfspaceTable:
+    """The shipped tables (loaded once)."""
+    with resources.as_file(_table_path()) as p:
+        return HalfspaceTable.from_npz(p)
+
+
+def _ranges() -> tuple[tuple[float, float], tuple[float, float]]:
+    t = table()
+    return (float(t.etas[0]), float(t.etas[-1])), (float(t.g[0]), float(t.g[-1]))
+
+
+def in_range(eta: float, g: float) -> bool:
+    """Whether (eta, g) lies inside the tables' nodes (no extrapolation)."""
+    (e0, e1), (g0, g1) = _ranges()
+    return e0 <= eta <= e1 and g0 <= g <= g1
+
+
+@lru_cache(maxsize=64)
+def _angular_vector(mu_v: float | None, M: int, cone_mu: float | None = None) -> np.ndarray:
+    """q (M,) with L(mu_v) = q . moments: the least-squares polynomial radiance (None: the flux, q = e_0).
+
+    Moments per unit area are M_m = 2 pi int_0^1 L(mu) mu^(m+1) dmu; with L a
+    polynomial of degree M - 1 that is G c = M, G_ml = 2 pi / (m + l + 2).
+    """
+    if mu_v is None:
+        q = np.zeros(M)
+        q[0] = 1.0
+        return q
+    K = min(M, RADIANCE_MOMENTS)
+    m = np.arange(K)
+    G = 2.0 * np.pi / (m[:, None] + m[None, :] + 2.0)
+    if cone_mu is None:
+        v = mu_v ** m.astype(float)
+    else:
+        # the radiance averaged over the exit cone [cone_mu, 1] with the projected-solid-angle weight mu dmu
+        v = (1.0 - cone_mu ** (m + 2.0)) / (m + 2.0) / (0.5 * (1.0 - cone_mu**2))
+    q = np.zeros(M)
+    q[:K] = np.linalg.solve(G, v)
+    return q
+
+
+def _bins_to_points(mass: np.ndarray, x_edges: np.ndarray, dln: float) -> tuple[np.ndarray, np.ndarray]:
+    """Point densities (per unit reduced area) at the log bins' centres from their masses.
+
+    Each log bin's mean density over its annulus is divided by the ratio
+    mean / centre value of a profile whose log has the local slope and
+    curvature (in log x) of the neighbouring bins, which makes the centre
+    value exact to second order.  Returns (ln x_centres, ln f), -inf where
+    empty.
+    """
+    e = x_edges[1:-1]
+    area = np.pi * (e[1:] ** 2 - e[:-1] ** 2)
+    m = mass[1:-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        y = np.log(np.where(m > _EMPTY, m / area, np.nan))
+    t = np.log(np.sqrt(e[:-1] * e[1:]))
+    s = np.gradient(y, dln)
+    k = np.zeros_like(y)
+    k[1:-1] = (y[2:] - 2 * y[1:-1] + y[:-2]) / dln**2
+    s = np.nan_to_num(s, nan=0.0)
+    k = np.nan_to_num(k, nan=0.0)
+    k = np.clip(k, -200.0, 200.0)
+    tau = 0.5 * dln * _GL8[0]
+    w = 0.5 * dln * _GL8[1]
+    num = (w[None, :] * np.exp((s[:, None] + 2.0) * tau[None, :] + 0.5 * k[:, None] * tau[None, :] ** 2)).sum(1)
+    den = (w * np.exp(2.0 * tau)).sum()
+    y = y - np.log(num / den)
+    return t, np.where(np.isfinite(y), y, -np.inf)
+
+
+_x8, _w8 = np.polynomial.legendre.leggauss(8)
+_GL8 = (_x8, _w8)
+
+
+def _interp_log(t: np.ndarray, y: np.ndarray, to: np.ndarray, low_slope: float) -> np.ndarray:
+    """ln f at ln x = to from values y on the uniform grid t: cubic Hermite, a power law of slope low_slope below t[0].
+
+    Slopes are central differences, one-sided next to an empty (-inf) bin;
+    -inf (no light) in an interval that touches an empty bin, and above t[-1].
+    """
+    n = t.size
+    h = t[1] - t[0]
+    fin = np.isfinite(y)
+    yf = np.where(fin, y, 0.0)
+    d = np.zeros(n)
+    both = np.zeros(n, bool)
+    both[1:-1] = fin[2:] & fin[:-2]
+    d[1:-1] = np.where(both[1:-1], 0.5 * (yf[2:] - yf[:-2]), 0.0)
+    fwd = np.zeros(n, bool)
+    fwd[:-1] = ~both[:-1] & fin[:-1] & fin[1:]
+    d[:-1] = np.where(fwd[:-1], yf[1:] - yf[:-1], d[:-1])
+    bwd = np.zeros(n, bool)
+    bwd[1:] = ~both[1:] & ~fwd[1:] & fin[1:] & fin[:-1]
+    d[1:] = np.where(bwd[1:], yf[1:] - yf[:-1], d[1:])
+    s = (to - t[0]) / h
+    i = np.clip(np.floor(s).astype(np.int64), 0, n - 2)
+    u = np.clip(s - i, 0.0, 1.0)
+    u2 = u * u
+    u3 = u2 * u
+    out = (2 * u3 - 3 * u2 + 1) * yf[i] + (u3 - 2 * u2 + u) * d[i] + (-2 * u3 + 3 * u2) * yf[i + 1] + (u3 - u2) * d[i + 1]
+    out = np.where(fin[i] & fin[i + 1], out, -np.inf)
+    below = s < 0
+    if np.any(below):
+        first = int(np.argmax(fin)) if fin.any() else 0
+        out = np.where(below, yf[first] + low_slope * (to - t[first]) if fin.any() else -np.inf, out)
+    out[s > n - 1] = -np.inf
+    return out
+
+
+def _node_log_profile(tab: HalfspaceTable, gi: int, ei: int, a_g: float, key, q: np.ndarray):
+    """(ln x centres, ln f per unit reduced area, low-end log slope) at one node."""
+    mass = tab.bin_mass(gi, ei, a_g, q, key)
+    t, y = _bins_to_points(mass, tab.x_edges, tab.dln_x)
+    fin = np.nonzero(np.isfinite(y[: _LOW_FIT + 2]))[0][:_LOW_FIT]
+    slope = 0.0
+    if fin.size >= 2:
+        slope = float((y[fin[-1]] - y[fin[0]]) / (t[fin[-1]] - t[fin[0]]))
+    return t, y, slope
+
+
+def _reduced_albedo_to_node(ap: float, g: float) -> tuple[float, float]:
+    """(a_g, c_g): single-scattering albedo at g with reduced albedo ap, and x / (r sigma_t')."""
+    a = ap / (1.0 - g + g * ap)
+    return a, (1.0 - g) / (1.0 - a * g)
+
+
+def multiple(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.ndarray,
+             view_deg: float | None, cone_deg: float = 0.0) -> np.ndarray:  # fmt: skip
+    """Multiple scattering (n >= 2) of one channel at radii r_mm, per unit entering power, (n,).
+
+    Below 3e-4 transport mean free paths the value there is returned.
+
+    ``view_deg`` None: the flux R(r) (mm^-2); an angle from the normal in
+    air: pi times the radiance towards it (mm^-2), or with ``cone_deg`` > 0
+    (view 0 only) pi times the radiance averaged over the cone [0, cone_deg]
+    with the projected-solid-angle weight (what a Monte Carlo angle bin holds).
+    """
+    tab = table()
+    st_p = sigma_a + sigma_s_prime
+    ap = sigma_s_prime / st_p
+    if view_deg is None:
+        key = None
+    elif cone_deg > 0:
+        key = ("cone", float(cone_deg))
+    else:
+        key = ("view", float(view_deg))
+    q = _q_vector(key, tab.n_moments)
+    u = np.asarray(r_mm, float) * st_p
+    gidx, gw = _lagrange(tab.g, g, 1)
+    eidx, ew = _lagrange(tab.etas, eta, 3)
+    logs = np.zeros(u.size)
+    zero = np.zeros(u.size, bool)
+    for gi, wg in zip(gidx, gw):
+        a_g, c_g = _reduced_albedo_to_node(ap, float(tab.g[gi]))
+        # below a tenth of the table's lowest radius (3e-4 transport mean free paths) the profile is held: the
+        # low-order scattering's r^-1 rise towards the entry point has no finite value at r = 0
+        lx = np.log(np.maximum(u * c_g, 0.1 * float(tab.x_edges[1])))
+        # combine the index nodes on the bins' centres (shared by every index at this g), then interpolate once
+        y = 0.0
+        slope = 0.0
+        for ei, we in zip(eidx, ew):
+            t, yi, si = _node_log_profile(tab, gi, ei, a_g, key, q)
+            with np.errstate(invalid="ignore"):
+                y = y + we * yi
+            slope += we * si
+        yo = _interp_log(t, y, lx, min(max(slope, -1.5), 0.0))
+        beyond = lx > t[-1]
+        if np.any(beyond):
+            xt = np.exp(lx[beyond])
+            lt = 0.0
+            for ei, we in zip(eidx, ew):
+                dens = tab.tail_density(gi, ei, a_g, xt) * float(tab.tail_ang[gi, ei] @ q)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    lt = lt + we * np.log(np.maximum(dens, 0.0))
+            yo[beyond] = lt
+        zero |= ~np.isfinite(yo)
+        # density per unit area in r: (sigma_t' c_g)^2 times that per unit reduced area
+        logs += wg * (np.where(np.isfinite(yo), yo, 0.0) + 2.0 * math.log(st_p * c_g))
+    out = np.exp(logs)
+    out[zero] = 0.0
+    return out
+
+
+@lru_cache(maxsize=64)
+def _q_vector(key, M: int) -> np.ndarray:
+    """The angular projection for a view key: None (flux), ("view", deg) or ("cone", deg); pi L for the last two."""
+    if key is None:
+        return _angular_vector(None, M)
+    if key[0] == "cone":
+        return np.pi * _angular_vector(1.0, M, math.cos(math.radians(key[1])))
+    return np.pi * _angular_vector(math.cos(math.radians(key[1])), M)
+
+
+def _fresnel_t(mu_i: np.ndarray, eta: float) -> np.ndarray:
+    """Fresnel transmittance from inside (index eta) into air at internal cosine mu_i."""
+    from .fresnel import fresnel_reflectance
+
+    return 1.0 - fresnel_reflectance(mu_i, eta)
+
+
+def _hg(cos_s, g: float):
+    """Henyey-Greenstein phase function per steradian."""
+    return (1.0 - g * g) / (4.0 * np.pi * (1.0 + g * g - 2.0 * g * cos_s) ** 1.5)
+
+
+def _entry(eta: float) -> float:
+    return 1.0 - ((eta - 1.0) / (eta + 1.0)) ** 2
+
+
+def single(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.ndarray, view_deg: float,
+           cone_deg: float = 0.0) -> np.ndarray:  # fmt: skip
+    """Single scattering's Q(r) = pi L / P_incident at r > 0 towards a camera at ``view_deg`` (ring average), (n,).
+
+    Zero at view 0, where all of it leaves at r = 0 (:func:`peak`).  With
+    ``cone_deg`` > 0 (view 0): averaged over the exit cone [0, cone_deg] with
+    the weight cos(theta) dOmega, by Gauss-Legendre quadrature in sin^2(theta).
+    """
+    if cone_deg > 0:
+        s2max = math.sin(math.radians(cone_deg)) ** 2
+        x, w = _GL_MU
+        out = np.zeros(np.size(r_mm))
+        for xi, wi in zip(x, w):
+            out += wi * single(sigma_a, sigma_s_prime, eta, g, r_mm, math.degrees(math.asin(math.sqrt(xi * s2max))))
+        return out
+    r = np.asarray(r_mm, float)
+    sin_o = math.sin(math.radians(view_deg))
+    if sin_o <= 0.0:
+        return np.zeros(r.size)
+    sin_i = sin_o / eta
+    mu_i = math.sqrt(1.0 - sin_i * sin_i)
+    tan_i = sin_i / mu_i
+    sigma_s = sigma_s_prime / (1.0 - g)
+    sigma_t = sigma_a + sigma_s
+    a = sigma_s / sigma_t
+    amp = a * _entry(eta) * float(_fresnel_t(mu_i, eta)) * float(_hg(-mu_i, g)) / (2.0 * eta * eta * mu_i * tan_i)
+    rho = sigma_t * r
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        out = amp * sigma_t**2 * np.exp(-rho * (1.0 + 1.0 / mu_i) / tan_i) / rho
+    return np.where(r > 0, out, 0.0)
+
+
+def peak(sigma_a: float, sigma_s_prime: float, eta: float, g: float, view_deg: float) -> float:
+    """The part of Q concentrated at r = 0: int Q dA of single scattering at view 0 (dimensionless); 0 otherwise.
+
+    At view 0 the once-scattered light that reaches the camera leaves exactly
+    at the entry point: pi a T_in T_F(1) p(-1) / (2 eta^2) of the incident
+    power, times pi / pi (Q is pi L).  At any other view the same light is
+    spread along a line and :func:`single` gives it as a function of r.
+    """
+    if math.sin(math.radians(view_deg)) > 0.0:
+        return 0.0
+    sigma_s = sigma_s_prime / (1.0 - g)
+    a = sigma_s / (sigma_a + sigma_s)
+    return math.pi * a * _entry(eta) * float(_fresnel_t(1.0, eta)) * float(_hg(-1.0, g)) / (2.0 * eta * eta)
+
+
+_xv, _wv = np.polynomial.legendre.leggauss(96)
+
+
+def single_flux(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.ndarray) -> np.ndarray:
+    """Single scattering's exit flux R_1(r) per unit entering power (all directions), mm^-2, (n,).
+
+    R_1(r) = a sigma_t^2 int_0^inf e^(-z) p(-z/d) T_F(z/d) e^(-d) z / d^3 dz (optical depth z,
+    d = sqrt(rho^2 + z^2), rho = sigma_t r).  Below the critical cosine mu_c the
+    light is reflected back (T_F = 0), so the integral starts at
+    z_0 = rho mu_c / sqrt(1 - mu_c^2); above it, Gauss-Legendre in ln(z - z_0)
+    from 1e-6 min(rho, 1) to 60 optical depths resolves both the peak at
+    z ~ rho of a point near the beam and the exponential tail.
+    """
+    r = np.asarray(r_mm, float)
+    sigma_s = sigma_s_prime / (1.0 - g)
+    st = sigma_a + sigma_s
+    a = sigma_s / st
+    rho = st * r[:, None]
+    mu_c = math.sqrt(1.0 - 1.0 / eta**2) if eta > 1.0 else 0.0
+    z0 = rho * mu_c / math.sqrt(1.0 - mu_c * mu_c)
+    lo = np.log(1e-6 * np.minimum(np.maximum(rho, 1e-12), 1.0))
+    hi = math.log(60.0)
+    v = 0.5 * (hi + lo) + 0.5 * (hi - lo) * _xv[None, :]
+    ds = np.exp(v)
+    z = z0 + ds
+    d = np.sqrt(rho**2 + z**2)
+    mu = z / d
+    f = _hg(-mu, g) * _fresnel_t(mu, eta) * np.exp(-z - d) * z / d**3
+    return a * st**2 * np.sum(f * ds * 0.5 * (hi - lo) * _wv[None, :], axis=1)
+
+
+def totals(sigma_a: float, sigma_s_prime: float, eta: float, g: float) -> tuple[float, float]:
+    """(multiple, single): total diffuse reflectance per unit entering power of the two parts."""
+    tab = table()
+    st_p = sigma_a + sigma_s_prime
+    ap = sigma_s_prime / st_p
+    q = _angular_vector(None, tab.n_moments)
+    gidx, gw = _lagrange(tab.g, g, 1)
+    eidx, ew = _lagrange(tab.etas, eta, 3)
+    tot = 0.0
+    for gi, wg in zip(gidx, gw):
+        a_g, _ = _reduced_albedo_to_node(ap, float(tab.g[gi]))
+        acc = 0.0
+        for ei, we in zip(eidx, ew):
+            acc += we * math.log(max(float(tab.bin_mass(gi, ei, a_g, q).sum()), 1e-300))
+        tot += wg * acc
+    # single scattering: the angular integral of the exit flux from the collimated beam, closed form in depth
+    sigma_s = sigma_s_prime / (1.0 - g)
+    a = sigma_s / (sigma_a + sigma_s)
+    # a int 2 pi mu / (1 + mu) p(-mu) T_F(mu) dmu over mu_c..1, where T_F rises like sqrt(mu - mu_c):
+    # mu = mu_c + (1 - mu_c) t^2 makes the integrand smooth
+    mu_c = math.sqrt(1.0 - 1.0 / eta**2) if eta > 1.0 else 0.0
+    t, w = _GL_MU
+    mu = mu_c + (1.0 - mu_c) * t * t
+    jac = 2.0 * (1.0 - mu_c) * t
+    s1 = a * float(np.sum(w * jac * _hg(-mu, g) * _fresnel_t(mu, eta) * 2.0 * np.pi * mu / (1.0 + mu)))
+    return math.exp(tot), s1
+
+
+_xm, _wm = np.polynomial.legendre.leggauss(64)
+_GL_MU = (0.5 * (_xm + 1.0), 0.5 * _wm)

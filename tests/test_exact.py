@@ -1,0 +1,197 @@
+"""The exact half-space model (tabulated Monte Carlo) against analytic transport and an independent Monte Carlo."""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from layerlux.profiles import Layer, LayerStack, exact, montecarlo
+from layerlux.profiles.halfspace_mc import TableGrid, simulate_halfspace, write_table
+from layerlux.profiles.model import (
+    ProfileValidityWarning,
+    models_used,
+    radiance,
+    radiance_peak,
+    reflectance,
+    total_reflectance,
+)
+
+
+def _h_function(a: float, mu, n: int = 200) -> np.ndarray:
+    """Chandrasekhar's H-function of isotropic scattering (Radiative Transfer, 1950, eq. IV.12), by iteration
+    of 1/H(mu) = sqrt(1 - a) + (a / 2) int_0^1 mu' H(mu') / (mu + mu') dmu' on Gauss-Legendre nodes."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    m, w = 0.5 * (x + 1.0), 0.5 * w
+    H = np.ones(n)
+    for _ in range(5000):
+        new = 1.0 / (math.sqrt(1.0 - a) + 0.5 * a * (w * m * H / (m[:, None] + m[None, :])).sum(axis=1))
+        if np.max(np.abs(new - H)) < 1e-13:
+            break
+        H = new
+    mu = np.atleast_1d(np.asarray(mu, float))
+    return 1.0 / (math.sqrt(1.0 - a) + 0.5 * a * (w * m * H / (mu[:, None] + m[None, :])).sum(axis=1))
+
+
+def _half_space(albedo_prime: float, eta: float, g: float = 0.0, sigma_s_prime: float = 1.0) -> LayerStack:
+    sa = sigma_s_prime * (1.0 - albedo_prime) / albedo_prime
+    return LayerStack((Layer(sa, sigma_s_prime, eta, math.inf, g=g),))
+
+
+@pytest.mark.parametrize("a", [0.1, 0.5, 0.9, 0.99, 0.999])
+def test_reflection_law_matches_chandrasekhar(a):
+    # index-matched, isotropic half-space under a normal beam: the radiance integrated over the surface is
+    # (a / 4) H(mu) H(1) / (1 + mu) per unit incident power (times pi; Chandrasekhar 1950, eq. IV.62);
+    # the table (1.5e6 packets) plus the closed-form single scattering is within 0.45% of it at
+    # mu 0.3-1 (measured); 1% leaves room for the table's noise
+    tab = exact.table()
+    h1 = _h_function(a, 1.0)[0]
+    for mu in (1.0, 0.95, 0.8, 0.5, 0.3):
+        q = np.pi * exact._angular_vector(mu, tab.n_moments)
+        ours = tab.bin_mass(0, 0, a, q).sum() + a / (4.0 * (1.0 + mu))
+        ref = a * _h_function(a, mu)[0] * h1 / (4.0 * (1.0 + mu))
+        assert ours == pytest.approx(ref, rel=0.01), (a, mu)
+
+
+@pytest.mark.parametrize("a", [0.05, 0.5, 0.9, 0.99, 0.9999])
+def test_total_reflectance_matches_chandrasekhar(a):
+    # the albedo of a semi-infinite isotropic medium at normal incidence: 1 - H(1) sqrt(1 - a)
+    # (Chandrasekhar 1950, eq. IV.53); 0.5% is ~3x the table's noise in the total
+    stack = _half_space(a, 1.0)
+    ref = 1.0 - _h_function(a, 1.0)[0] * math.sqrt(1.0 - a)
+    assert total_reflectance(stack, model="exact")[0] == pytest.approx(ref, rel=0.005)
+
+
+def test_giovanelli_half_space():
+    # semi-infinite, n = 1.5, mu_a = 10, mu_s = 90 cm^-1, g = 0: total reflectance with the specular 0.04 is
+    # 0.2600 (Giovanelli 1955, MCML manual Table 6.2; MCML itself 0.25907 +- 0.00170): within MCML's 3 sigma
+    stack = LayerStack((Layer(1.0, 9.0, 1.5, math.inf),))
+    r_sp = 0.04
+    total = r_sp + (1.0 - r_sp) * total_reflectance(stack, model="exact")[0]
+    assert abs(total - 0.2600) < 3 * 0.0017
+
+
+def test_single_scattering_closed_form_matches_the_tallies():
+    # the generator tallies the exits after exactly one scattering; their total at albedo 1 must be the closed
+    # form's, for every index node (noise of 1.5e6 packets: ~1e-3 relative at the smallest total, 0.0007)
+    with np.load(exact._table_path(), allow_pickle=False) as z:
+        single = z["single"][0]
+        etas = z["etas"]
+    for k, eta in enumerate(etas):
+        _, s1 = exact.totals(1e-12, 1.0, float(eta), 0.0)
+        assert single[k] == pytest.approx(s1, rel=0.02), eta
+
+
+def test_peak_is_the_normal_limit_of_the_oblique_line():
+    # at an oblique view single scattering is a 1/r line spread over r ~ tan(theta) / sigma_t; its area integral
+    # tends to the view-0 peak as the view closes in: pi a T_in T_F p / (eta^2 (1 + mu_i)) -> the peak
+    sa, ssp, eta = 0.05, 1.0, 1.4
+    r = np.geomspace(1e-9, 1.0, 20001)
+    q = exact.single(sa, ssp, eta, 0.0, r, 0.05)
+    area = np.trapezoid(2 * np.pi * r * q, r)
+    assert area == pytest.approx(exact.peak(sa, ssp, eta, 0.0, 0.0), rel=2e-3)
+    assert exact.peak(sa, ssp, eta, 0.0, 10.0) == 0.0
+
+
+def test_profile_integrates_to_the_total():
+    # 2 pi int r R dr of the point profile against the tables' own bin sums; 0.5% is the issue's bound
+    rng = np.random.default_rng(4)
+    r = np.geomspace(1e-5, 1e4, 6000)
+    for _ in range(12):
+        ssp = 10 ** rng.uniform(-1, 1)
+        sa = ssp * 10 ** rng.uniform(-7, 0.5)
+        eta = float(rng.choice([1.0, 1.3, 1.4, 1.5]))
+        stack = LayerStack((Layer(sa, ssp, eta, math.inf),))
+        R = reflectance(stack, r / ssp, model="exact")
+        integral = np.trapezoid(2 * np.pi * (r / ssp) * R, r / ssp, axis=1)
+        assert integral == pytest.approx(total_reflectance(stack, model="exact"), rel=5e-3), (sa, ssp, eta)
+
+
+def test_a_regenerated_slice_agrees_within_its_noise():
+    # 2e5 fresh packets of g = 0 at two of the table's indices, another seed: the profile at three albedos over
+    # the radii where the slice's own noise (spread of its 8 groups) is below 5% and the light above 1e-8 of
+    # its peak agrees within 5 sigma + 1% (some 50 bins a case, correlated through shared packets)
+    run = simulate_halfspace(0.0, [1.0, 1.4], 200_000, grid=TableGrid(n_max_transport=2048), seed=99)
+    shipped = exact.table()
+    ei = {1.0: 0, 1.4: int(np.argmin(np.abs(shipped.etas - 1.4)))}
+    for k, eta in enumerate((1.0, 1.4)):
+        for a in (0.5, 0.9, 0.99):
+            w = shipped.count_weights(0, a)
+            fresh = run.H[k, :, :, 0] @ w
+            groups = run.H_groups_m0[:, k] @ w
+            err = groups.std(axis=0, ddof=1) / math.sqrt(groups.shape[0])
+            ref = shipped.H[0][ei[eta], :, :, 0] @ w
+            ok = (fresh > 1e-8 * fresh.max()) & (err < 0.05 * fresh)
+            assert ok.sum() > 25, (eta, a)
+            dev = np.abs(fresh[ok] - ref[ok])
+            assert np.all(dev <= 5 * err[ok] + 0.01 * ref[ok]), (eta, a, np.max(dev / err[ok]))
+
+
+def test_write_table_round_trip(tmp_path):
+    run = simulate_halfspace(0.0, [1.0, 1.5], 8192, grid=TableGrid(n_max_transport=256), seed=1)
+    path = tmp_path / "t.npz"
+    write_table([run], path)
+    tab = exact.HalfspaceTable.from_npz(path)
+    assert tab.g.tolist() == [0.0] and tab.etas.tolist() == [1.0, 1.5]
+    assert np.allclose(tab.H[0], run.H, rtol=1e-3, atol=0)
+    assert tab.provenance["per_g"][0]["packets"] == 8192
+    # a=1: what left plus what the cut kept is everything that entered (no absorption): exactly for eta 1
+    # (no roulette), in expectation for 1.5, whose weights roulette played with (8192 packets: ~1e-3)
+    total = tab.H[0][..., 0].sum(axis=(1, 2)) + run.single + run.truncated
+    assert total[0] == pytest.approx(1.0, abs=1e-9)
+    assert total[1] == pytest.approx(1.0, abs=3e-3)
+
+
+def test_against_the_independent_monte_carlo():
+    # the project's MCML-rules Monte Carlo (all-or-none Fresnel, absorption by weight, another code path) at
+    # a' = 0.9, eta 1.4: radiance in the [0, 30] degree exit bin, averaged over its radial bins; bins whose
+    # noise is under 3%: within 3 sigma + 1.5%
+    stack = _half_space(0.9, 1.4)
+    res = montecarlo.simulate(stack, 300_000, seed=5, r_max_mm=5.0, n_r=20, n_theta=3)
+    L, Le = res.radiance("R")
+    q_mc, q_err = math.pi * L[0, :, 0], math.pi * Le[0, :, 0]
+    e = res.r_edges_mm
+    sub = (np.arange(16) + 0.5) / 16
+    rs = (e[:-1, None] + np.diff(e)[:, None] * sub[None, :]).ravel()
+    q = radiance(stack, rs, cone_deg=30.0, model="exact")[0].reshape(-1, 16)
+    q_bins = (q * rs.reshape(-1, 16)).sum(axis=1) / rs.reshape(-1, 16).sum(axis=1)
+    ok = (q_err < 0.03 * q_mc) & (res.r_mm > 0.05)
+    assert ok.sum() >= 8
+    assert np.all(np.abs(q_bins[ok] - q_mc[ok]) <= 3 * q_err[ok] + 0.015 * q_mc[ok])
+
+
+def test_models_used_and_fallback():
+    assert models_used(_half_space(0.9, 1.4)) == [["exact (tables)"] * 3]
+    assert models_used(_half_space(0.9, 1.4), "diffusion") == [["diffusion"] * 3]
+    out = _half_space(0.9, 2.5)
+    assert models_used(out)[0][0].startswith("diffusion (eta 2.5")
+    with pytest.warns(ProfileValidityWarning, match="falls back"):
+        reflectance(out, [1.0], model="exact")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        reflectance(out, [1.0])  # "auto" takes diffusion without a warning: it was not asked for "exact"
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(model="tables"), "model must be one of"),
+        (dict(view_deg=95.0), "view_deg must be an angle in"),
+        (dict(view_deg=10.0, cone_deg=5.0), "cone_deg applies to a camera on the normal"),
+        (dict(tolerance=0.0), "tolerance must be"),
+    ],
+)
+def test_bad_input_names_the_parameter(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        radiance(_half_space(0.9, 1.4), [1.0], **kwargs)
+
+
+def test_radiance_peak_only_on_the_normal():
+    stack = _half_space(0.5, 1.3)
+    p0 = radiance_peak(stack)
+    assert np.all(p0 > 0)
+    assert np.all(radiance_peak(stack, view_deg=5.0) == 0)
+    assert np.all(radiance_peak(stack, model="diffusion") == 0)
+    # at view 0 nothing of single scattering is left at r > 0; at 10 degrees it is there and the peak is not
+    assert np.all(exact.single(0.5, 0.5, 1.3, 0.0, np.array([0.01, 0.5]), 0.0) == 0)
+    assert np.all(exact.single(0.5, 0.5, 1.3, 0.0, np.array([0.01, 0.5]), 10.0) > 0)
