@@ -20,26 +20,25 @@ One module per step: :mod:`.capture` (the ``layerlux.capture/1`` file),
 material), :mod:`.plot` (a diagnostic figure).
 """
 
-from .calibrate import AcquireWarning, PlaneMap
-from .capture import CAPTURE_FORMAT, Capture
-from .centre import Centre, find_centre
-from .pipeline import Measurement, measure, measure_with_image
-from .radial import PROFILE_FORMAT, QUANTITY, RELATIVE_NORMALISATION, RadialProfile, bin_edges, bin_image
+from layerlux.profiles._lazy import attach
 
-__all__ = [
-    "AcquireWarning",
-    "CAPTURE_FORMAT",
-    "Capture",
-    "Centre",
-    "Measurement",
-    "PROFILE_FORMAT",
-    "PlaneMap",
-    "QUANTITY",
-    "RELATIVE_NORMALISATION",
-    "RadialProfile",
-    "bin_edges",
-    "bin_image",
-    "find_centre",
-    "measure",
-    "measure_with_image",
-]
+_WHERE = {
+    "AcquireWarning": "calibrate",
+    "CAPTURE_FORMAT": "capture",
+    "Capture": "capture",
+    "Centre": "centre",
+    "Measurement": "pipeline",
+    "PROFILE_FORMAT": "radial",
+    "PlaneMap": "calibrate",
+    "QUANTITY": "radial",
+    "RELATIVE_NORMALISATION": "radial",
+    "RadialProfile": "radial",
+    "bin_edges": "radial",
+    "bin_image": "radial",
+    "find_centre": "centre",
+    "measure": "pipeline",
+    "measure_with_image": "pipeline",
+}
+
+__all__ = list(_WHERE)
+__getattr__, __dir__ = attach(__name__, _WHERE, globals())

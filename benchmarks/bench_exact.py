@@ -65,24 +65,32 @@ def speed(lines):
     return t_exact
 
 
-CASES = [  # (reduced albedo, eta, g)
-    (0.05, 1.0, 0.0), (0.3, 1.4, 0.0), (0.7, 1.3, 0.0), (0.9, 1.0, 0.0), (0.9, 1.4, 0.0), (0.99, 1.3, 0.0),
-    (0.999, 1.5, 0.0), (0.9, 1.4, 0.5), (0.99, 1.3, 0.75), (0.95, 1.4, 0.9), (0.9, 1.33, 0.6), (0.98, 1.55, 0.0),
+CASES = [  # (reduced albedo, eta, g): nodes and points between them
+    (0.05, 1.4, 0.0), (0.3, 1.0, 0.0), (0.7, 1.33, 0.0), (0.9, 1.4, 0.0), (0.99, 1.3, 0.0), (0.999, 1.55, 0.0),
+    (0.9, 1.4, 0.5), (0.95, 1.33, 0.6), (0.99, 1.45, 0.8), (0.9, 1.3, 0.9),
 ]  # fmt: skip
 
 
 def _bin_average(stack, edges, cone_deg):
-    sub = (np.arange(16) + 0.5) / 16
-    rs = (edges[:-1, None] + np.diff(edges)[:, None] * sub[None, :]).ravel()
-    q = radiance(stack, rs, cone_deg=cone_deg, model="exact")[0].reshape(-1, 16)
-    return (q * rs.reshape(-1, 16)).sum(axis=1) / rs.reshape(-1, 16).sum(axis=1)
+    """The exact model averaged over each annulus with weight r dr (the first, which holds the 1/r rise of
+    the near-beam light, on a geometric grid; the others by a 32-point midpoint rule)."""
+    out = np.empty(edges.size - 1)
+    rs = np.geomspace(1e-7 * edges[1], edges[1], 600)
+    q = radiance(stack, rs, cone_deg=cone_deg, model="exact")[0]
+    out[0] = np.trapezoid(q * rs, rs) / np.trapezoid(rs, rs)
+    sub = (np.arange(32) + 0.5) / 32
+    rs = (edges[1:-1, None] + np.diff(edges[1:])[:, None] * sub[None, :]).ravel()
+    q = radiance(stack, rs, cone_deg=cone_deg, model="exact")[0].reshape(-1, 32)
+    out[1:] = (q * rs.reshape(-1, 32)).sum(axis=1) / rs.reshape(-1, 32).sum(axis=1)
+    return out
 
 
 def accuracy(lines, photons, seed):
     lines += [
         f"## 2. Against the independent Monte Carlo ({photons:.3g} packets per case, seed {seed})", "",
-        "Q = pi L / P in the [0, 15] degree exit bin; radial bins of width 0.1 transport mean free path, "
-        "from 0.05 to 30 mfp (or 12 diffusion lengths), where the reference's standard error is under 1 %.", "",
+        "Q = pi L / P in the [0, 30] degree exit bin (the model averaged over the same cone); radial bins of "
+        "0.1 transport mean free path from 0.05 to 30 mfp (or 12 diffusion lengths), where the reference's "
+        "standard error is under 1 %.", "",
         "| a' | eta | g | bins | median abs error | worst | median, dipole read as Lambertian (T_n R_d / pi x pi) |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]  # fmt: skip
@@ -94,10 +102,10 @@ def accuracy(lines, photons, seed):
         r_max = min(30.0, 12.0 / max(st_tr, 1e-3))
         n_r = max(10, int(round(r_max / 0.1)))
         t0 = time.time()
-        res = montecarlo.simulate(stack, photons, seed=seed, r_max_mm=r_max, n_r=n_r, n_theta=6)
+        res = montecarlo.simulate(stack, photons, seed=seed, r_max_mm=r_max, n_r=n_r, n_theta=3)
         L, Le = res.radiance("R")
         qmc, qe = math.pi * L[0, :, 0], math.pi * Le[0, :, 0]
-        qx = _bin_average(stack, res.r_edges_mm, 15.0)
+        qx = _bin_average(stack, res.r_edges_mm, 30.0)
         ok = (qe < 0.01 * qmc) & (res.r_mm >= 0.05) & (qmc > 0)
         rel = np.abs(qx[ok] / qmc[ok] - 1.0)
         dip = float(normal_transmittance(eta)) * reflectance(stack, res.r_mm[ok], model="diffusion")[0]
@@ -226,7 +234,7 @@ def accuracy_map(lines, out: Path):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="benchmarks/reports/exact")
-    ap.add_argument("--photons", type=int, default=2_000_000)
+    ap.add_argument("--photons", type=int, default=4_000_000)
     ap.add_argument("--seed", type=int, default=2027)
     ap.add_argument("--check-run", help="a g*.npz run of scripts/make_halfspace_tables.py at a g between nodes")
     ap.add_argument("--quick", action="store_true", help="speed, interpolation and the map only")

@@ -16,32 +16,30 @@ log Q), :mod:`~layerlux.fit.optimize` (nlopt global and local stages),
 (:func:`fit_profile`).
 """
 
-from .driver import default_template, fit_profile, is_absolute
-from .forward import RADIANCE_MODELS, ForwardModel, radiance, radiance_weights, surface_hat
-from .objective import Objective, select_bins
-from .optimize import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS, minimise
-from .params import DEFAULT_BOUNDS, FreeParameter, Parameterisation, parse_free
-from .result import FIT_FORMAT, FitResult, FitWarning
+from layerlux.profiles._lazy import attach
 
-__all__ = [
-    "fit_profile",
-    "default_template",
-    "is_absolute",
-    "FitResult",
-    "FitWarning",
-    "FIT_FORMAT",
-    "ForwardModel",
-    "radiance",
-    "radiance_weights",
-    "surface_hat",
-    "RADIANCE_MODELS",
-    "Objective",
-    "select_bins",
-    "minimise",
-    "GLOBAL_ALGORITHMS",
-    "LOCAL_ALGORITHMS",
-    "FreeParameter",
-    "Parameterisation",
-    "parse_free",
-    "DEFAULT_BOUNDS",
-]
+_WHERE = {
+    "fit_profile": "driver",
+    "default_template": "driver",
+    "is_absolute": "driver",
+    "FitResult": "result",
+    "FitWarning": "result",
+    "FIT_FORMAT": "result",
+    "ForwardModel": "forward",
+    "radiance": "forward",
+    "radiance_weights": "forward",
+    "surface_hat": "forward",
+    "RADIANCE_MODELS": "forward",
+    "Objective": "objective",
+    "select_bins": "objective",
+    "minimise": "optimize",
+    "GLOBAL_ALGORITHMS": "optimize",
+    "LOCAL_ALGORITHMS": "optimize",
+    "FreeParameter": "params",
+    "Parameterisation": "params",
+    "parse_free": "params",
+    "DEFAULT_BOUNDS": "params",
+}
+
+__all__ = list(_WHERE)
+__getattr__, __dir__ = attach(__name__, _WHERE, globals())

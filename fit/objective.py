@@ -39,8 +39,7 @@ from .params import Parameterisation
 
 __all__ = ["select_bins", "Objective", "MIN_SNR", "GLOBAL_LOG_FLOOR"]
 
-#: default lowest signal-to-noise ratio of a bin that is fitted
-MIN_SNR = 3.0
+from .choices import MIN_SNR  # noqa: E402  (re-exported: the default lowest signal-to-noise ratio of a fitted bin)
 #: relative error floor of the softened objective of the global stage (see Objective)
 GLOBAL_LOG_FLOOR = 0.1
 #: floor of the model before taking its log (a model that predicts no light at all)

@@ -41,8 +41,7 @@ import numpy as np
 
 __all__ = ["GLOBAL_ALGORITHMS", "LOCAL_ALGORITHMS", "Stage", "minimise"]
 
-GLOBAL_ALGORITHMS = {"crs2": "GN_CRS2_LM", "mlsl": "GN_MLSL_LDS", "direct": "GN_DIRECT_L", "none": None}
-LOCAL_ALGORITHMS = {"bobyqa": "LN_BOBYQA", "sbplx": "LN_SBPLX", "lbfgs": "LD_LBFGS", "slsqp": "LD_SLSQP"}
+from .choices import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS  # noqa: E402  (re-exported)
 _CONVERGED = {nlopt.SUCCESS: "converged", nlopt.STOPVAL_REACHED: "reached the target cost",
               nlopt.FTOL_REACHED: "converged (cost tolerance)", nlopt.XTOL_REACHED: "converged (parameter tolerance)"}  # fmt: skip
 _STOPPED = {nlopt.MAXEVAL_REACHED: "used its evaluation budget without converging",

@@ -15,54 +15,38 @@ Units: mm, mm^-1; R(r), T(r) in mm^-2; outputs (3, n), channel first.
     >>> Q = radiance(stack, [0.5, 1.0], view_deg=10.0)   # pi L / P towards a camera, (3, 2)
 """
 
-from .layer import MATERIAL_FORMAT, Layer, LayerStack, preset_layer, preset_names
-from .model import (
-    MODELS,
-    effective_layers,
-    models_used,
-    radiance,
-    radiance_peak,
-    energy_radius,
-    grid_profiles,
-    profile_grid,
-    reflectance,
-    total_reflectance,
-    total_transmittance,
-    transmittance,
-)
-from .wavelet import (
-    TABLE2_COUNTS,
-    BoxBasis,
-    HaarBasis,
-    ProfileBasis,
-    choose_r_max,
-    edge_response,
-    make_basis,
-)
 
-__all__ = [
-    "Layer",
-    "LayerStack",
-    "MATERIAL_FORMAT",
-    "preset_layer",
-    "preset_names",
-    "reflectance",
-    "transmittance",
-    "radiance",
-    "radiance_peak",
-    "models_used",
-    "MODELS",
-    "total_reflectance",
-    "total_transmittance",
-    "grid_profiles",
-    "profile_grid",
-    "energy_radius",
-    "effective_layers",
-    "ProfileBasis",
-    "HaarBasis",
-    "BoxBasis",
-    "make_basis",
-    "choose_r_max",
-    "edge_response",
-    "TABLE2_COUNTS",
-]
+# The names below are loaded on first use (PEP 562), so that importing one light
+# module of the package (``layerlux.profiles.presets`` for the command line's
+# --help) does not import numpy, scipy and numba.
+from ._lazy import attach
+
+_WHERE = {
+    "Layer": "layer",
+    "LayerStack": "layer",
+    "MATERIAL_FORMAT": "layer",
+    "preset_layer": "layer",
+    "preset_names": "presets",
+    "reflectance": "model",
+    "transmittance": "model",
+    "radiance": "model",
+    "radiance_peak": "model",
+    "models_used": "model",
+    "MODELS": "choices",
+    "total_reflectance": "model",
+    "total_transmittance": "model",
+    "grid_profiles": "model",
+    "profile_grid": "model",
+    "energy_radius": "model",
+    "effective_layers": "model",
+    "ProfileBasis": "wavelet",
+    "HaarBasis": "wavelet",
+    "BoxBasis": "wavelet",
+    "make_basis": "wavelet",
+    "choose_r_max": "wavelet",
+    "edge_response": "wavelet",
+    "TABLE2_COUNTS": "wavelet",
+}
+
+__all__ = list(_WHERE)
+__getattr__, __dir__ = attach(__name__, _WHERE, globals())

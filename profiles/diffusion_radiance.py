@@ -111,7 +111,8 @@ from .adding import add_all
 from .fresnel import boundary_coefficient, fresnel_reflectance, normal_transmittance
 from .hankel import HankelPlan, log_grid
 from .layer import Layer, LayerStack
-from .model import LAYER_MODELS, _layer_transforms, effective_layers
+from .choices import LAYER_MODELS, RADIANCE_MODELS, SOURCES
+from .model import _layer_transforms, effective_layers
 
 __all__ = [
     "RADIANCE_MODELS",
@@ -126,13 +127,6 @@ __all__ = [
     "radiance",
 ]
 
-#: "kp": the P1 radiance towards the camera from fluence and flux (Kienle & Patterson 1997);
-#: "exitance": their hemispherical exitance C_phi phi + C_E j read as Lambertian;
-#: "lambertian": Q = (1 - R_sp) R_d
-RADIANCE_MODELS = ("kp", "exitance", "lambertian")
-#: "point": the core's dipole and multipole sources; "extended": the beam-integrated
-#: source of :func:`extended_source_hat` for a half-space
-SOURCES = ("point", "extended")
 #: relative level below which a model profile is held constant (the transform's error floor)
 _FLOOR = 1e-9
 #: log step of the model grid; the QFHT's error is about 1e-5 at this step

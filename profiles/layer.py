@@ -13,18 +13,18 @@ air below it.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
 import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .presets import preset_names, preset_table
 
 MATERIAL_FORMAT = "layerlux.material/1"
 
@@ -422,32 +422,12 @@ def _default_file_mode() -> int:
 
 
 # -- presets ----------------------------------------------------------------------
-def _load_presets() -> dict[str, dict[str, Any]]:
-    text = resources.files("layerlux.profiles").joinpath("data/jensen2001_materials.csv").read_text(encoding="utf-8")
-    rows = [line for line in text.splitlines() if line.strip() and not line.startswith("#")]
-    out: dict[str, dict[str, Any]] = {}
-    for row in csv.DictReader(rows):
-        out[row["name"]] = {
-            "sigma_s_prime": [float(row[f"sigma_s_prime_{c}"]) for c in "rgb"],
-            "sigma_a": [float(row[f"sigma_a_{c}"]) for c in "rgb"],
-            "eta": float(row["eta"]),
-        }
-    return out
-
-
-_PRESETS = _load_presets()
-
-
-def preset_names() -> list[str]:
-    """Names of the twelve measured materials of Jensen et al. 2001 (Fig. 5)."""
-    return sorted(_PRESETS)
-
-
 def preset_layer(name: str, thickness: float = math.inf) -> Layer:
     """A layer with the Jensen et al. 2001 coefficients of ``name`` (mm^-1)."""
-    if name not in _PRESETS:
+    table = preset_table()
+    if name not in table:
         raise ValueError(f"preset must be one of {', '.join(preset_names())}; got {name!r}")
-    p = _PRESETS[name]
+    p = table[name]
     return Layer(p["sigma_a"], p["sigma_s_prime"], p["eta"], thickness, name=name)
 
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from . import dipole, multipole, thin_layer
 from . import exact as _exact
+from .choices import LAYER_MODELS, MODELS
 from .adding import LayerTransforms, add_all
 from .fresnel import interface_etas, normal_transmittance
 from .hankel import HankelPlan, log_grid
@@ -132,8 +133,6 @@ def profile_grid(stack: LayerStack, r_mm=None) -> np.ndarray:
     # transform's noise floor, weighted by r^2, would add up to visible energy
     return log_grid(r_hi * math.exp(-dln * (n - 1)), r_hi, n)
 
-
-LAYER_MODELS = ("auto", "diffusion", "thin")
 
 
 def _layer_transforms(eff, k: np.ndarray, layer_model: str = "auto") -> list[LayerTransforms]:
@@ -244,7 +243,6 @@ def _resample(r_grid: np.ndarray, f: np.ndarray, r_out: np.ndarray) -> np.ndarra
     return out
 
 
-MODELS = ("auto", "exact", "diffusion")
 #: default relative error a model may have for model="auto" to take it
 DEFAULT_TOLERANCE = 0.02
 

@@ -26,8 +26,18 @@ name.  Times in seconds in the API, milliseconds in the report.
     >>> files = report_files(header, sections, total_s, "python")   # {"README.md": b"...", "montecarlo.png": ...}
 """
 
-from ._common import Plot, Row, Section, Series, Table
-from .report import report_files
-from .runner import KNOBS, run
+from layerlux.profiles._lazy import attach
 
-__all__ = ["run", "report_files", "KNOBS", "Row", "Table", "Series", "Plot", "Section"]
+_WHERE = {
+    "run": "runner",
+    "report_files": "report",
+    "KNOBS": "knobs",
+    "Row": "_common",
+    "Table": "_common",
+    "Series": "_common",
+    "Plot": "_common",
+    "Section": "_common",
+}
+
+__all__ = list(_WHERE)
+__getattr__, __dir__ = attach(__name__, _WHERE, globals())

@@ -125,8 +125,7 @@ def _knobs():
     )
 
 
-#: knob keys, in report order
-KNOBS = ("grid", "hankel", "multipole", "mc", "basis", "precompute", "storage")
+from .knobs import KNOBS  # noqa: E402  (re-exported: the knob keys, in report order)
 
 
 def run(

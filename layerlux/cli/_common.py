@@ -7,8 +7,14 @@ import sys
 import time
 from pathlib import Path
 
-from layerlux.profiles import LayerStack, preset_names
-from layerlux.profiles.layer import atomic_path  # noqa: F401  (the commands import it from here)
+from layerlux.profiles.presets import preset_names
+
+
+def atomic_path(path):
+    """:func:`layerlux.profiles.layer.atomic_path`, imported when first used (the commands take it from here)."""
+    from layerlux.profiles.layer import atomic_path as _atomic_path
+
+    return _atomic_path(path)
 
 
 def add_material_args(p) -> None:
@@ -17,7 +23,10 @@ def add_material_args(p) -> None:
     p.add_argument("--preset", choices=preset_names(), help="a Jensen et al. 2001 material as a half-space")
 
 
-def load_material(args) -> LayerStack:
+def load_material(args):
+    """The LayerStack the command's MATERIAL.json or --preset names."""
+    from layerlux.profiles import LayerStack
+
     if args.material and args.preset:
         raise ValueError("give either MATERIAL.json or --preset, not both")
     if args.preset:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from layerlux.bench import KNOBS, report_files, run
+from layerlux.bench.knobs import KNOBS
 
 from ._common import Progress, atomic_path
 
@@ -65,6 +65,8 @@ def _parse_only(text: str | None):
 
 
 def run_bench(args) -> int:
+    from layerlux.bench import report_files, run
+
     # everything the user can get wrong is checked before minutes of measuring
     out = _check_out(args.out)
     only = _parse_only(args.only)

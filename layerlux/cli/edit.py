@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import time
 
-from layerlux.profiles import preset_names
+from layerlux.profiles.presets import preset_names
 
 from ._common import add_scene_args, check_output_path, check_scene_options, display_budget, parse_faces, parse_size
 

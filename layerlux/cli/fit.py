@@ -11,12 +11,8 @@ import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-from layerlux.acquire.radial import RadialProfile
-from layerlux.fit import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS, RADIANCE_MODELS, default_template, fit_profile
-from layerlux.fit.forward import SOURCES
-from layerlux.fit.objective import MIN_SNR
-from layerlux.profiles import LayerStack
-from layerlux.profiles.layer import write_text_atomic
+from layerlux.fit.choices import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS, MIN_SNR
+from layerlux.profiles.choices import RADIANCE_MODELS, SOURCES
 
 from ._common import Progress, atomic_path, check_output_path
 
@@ -99,14 +95,18 @@ def _parse_bounds(items) -> dict:
     return out
 
 
-def load_template(path: str | None, eta: float | None) -> tuple[LayerStack | None, list | None, dict]:
+def load_template(path: str | None, eta: float | None) -> tuple:
     """(template stack, its free list or None, its bounds) from a material file with an optional "fit" section.
 
     No file: (None, None, {}) -- the fit's default half-space, with the
     profile's ``sample_eta`` -- or that half-space with index ``eta``.
     """
     if path is None:
+        from layerlux.fit import default_template
+
         return (None if eta is None else default_template(eta)), None, {}
+    from layerlux.profiles import LayerStack
+
     stack = LayerStack.from_json(path)
     with open(path, encoding="utf-8") as fh:
         raw = json.load(fh)
@@ -151,6 +151,9 @@ def _options(args) -> dict:
 
 def _fit_one(path: str, options: dict, progress=None):
     """Load, fit; returns (FitResult, warning texts).  ValueError on bad input."""
+    from layerlux.acquire.radial import RadialProfile
+    from layerlux.fit import fit_profile
+
     profile = RadialProfile.from_json(path)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -271,6 +274,8 @@ def _run_batch(args) -> int:
     finally:
         bar.close()
     summary = out_dir / "summary.csv"
+    from layerlux.profiles.layer import write_text_atomic
+
     write_text_atomic(summary, _csv(rows))
     n_ok = sum(r["status"] == "ok" for r in rows)
     for r in rows:

@@ -10,10 +10,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
-from layerlux.profiles import montecarlo
-
 from ._common import Progress, add_material_args, atomic_path, check_output_path, load_material
 
 CHANNELS = ("R", "G", "B")
@@ -49,6 +45,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    import numpy as np
+
+    from layerlux.profiles import montecarlo
+
     # everything the user can get wrong is checked before the (possibly long) run,
     # so a bad option never leaves a half-finished output behind
     out = check_output_path(args.out, (".json",), "--out")
@@ -119,6 +119,8 @@ def run(args) -> int:
 
 
 def plot_mc(path, res) -> None:
+    import numpy as np
+
     """Log-scale R(r) (solid) and T(r) (dashed) per channel with 1-sigma error bars."""
     import matplotlib
 

@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import numpy as np
-
-from layerlux import profiles
-from layerlux.profiles.wavelet import edge_response, make_basis, choose_r_max
+from layerlux import profiles  # a lazy package: the physics is imported by run()
 
 from ._common import add_material_args, atomic_path, check_output_path, load_material
 
@@ -63,6 +60,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    import numpy as np
+
+    from layerlux.profiles.wavelet import choose_r_max, make_basis
+
     out = check_output_path(args.out, (".csv",), "--out")
     plot = check_output_path(args.plot, (".png",), "--plot")
     if args.samples < 2:
@@ -116,7 +117,7 @@ def run(args) -> int:
     R = profiles.reflectance(stack, r, method=args.method, **kw)
     finite = not stack.semi_infinite
     T = profiles.transmittance(stack, r, method=args.method, **kw) if finite else None
-    extra_cols: list[tuple[str, np.ndarray, str]] = []
+    extra_cols: list[tuple] = []
     if args.compare:
         extra_cols.append((f"R_{other}", profiles.reflectance(stack, r, method=args.method, model=other), "--"))
     if args.view_deg is not None:
@@ -164,9 +165,13 @@ def _channels_text(per_channel: list[str]) -> str:
     return ", ".join(f"{c}: {m}" for c, m in zip(CHANNELS, per_channel))
 
 
-def _edge_errors(basis, coeffs, grid, stack) -> np.ndarray:
+def _edge_errors(basis, coeffs, grid, stack):
     """Half-plane edge-response error of the basis approximation, per channel
     (max |difference| / max exact response, s in [-r_max/2, r_max/2])."""
+    import numpy as np
+
+    from layerlux.profiles.wavelet import edge_response
+
     r_max = float(basis.edges_mm[-1])
     s = np.linspace(-0.5 * r_max, 0.5 * r_max, 101)
     exact = edge_response(grid, profiles.reflectance(stack, grid), s)
@@ -180,6 +185,7 @@ def plot_profile(path, stack, r, R, T=None, *, extra=None, model: str | None = N
     ``extra``: optional list of (label, (3, n) array, linestyle) overlays.
     """
     import matplotlib
+    import numpy as np
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

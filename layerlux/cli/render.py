@@ -11,10 +11,7 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
-from layerlux.profiles import preset_names
-from layerlux.profiles.wavelet import choose_r_max, make_basis
+from layerlux.profiles.presets import preset_names
 
 from ._common import (
     Progress,
@@ -52,6 +49,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    import numpy as np
+
+    from layerlux.profiles.wavelet import choose_r_max, make_basis
+
     from layerlux.render import (
         Camera,
         Lighting,
@@ -180,4 +181,6 @@ def run(args) -> int:
 
 
 def _fmt(v, digits: int = 4) -> str:
+    import numpy as np
+
     return "(" + ", ".join(f"{x:.{digits}g}" for x in np.asarray(v, dtype=float)) + ")"
