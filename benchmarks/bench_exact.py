@@ -132,7 +132,8 @@ def interpolation(lines, check_run):
         lines += [
             f"g = {g:g} is not a node ({tab.g.tolist()}); a direct simulation of it ({run.n_packets:.3g} packets, seed "
             f"{run.seed}) against the tables' interpolation, flux R(r) at view-integrated moment 0, radii 0.05-20 "
-            "transport mfp where the direct run's noise (8 groups) is under 2 %:", "",
+            "transport mfp where the direct run's noise (8 groups) is under 2 % and the flux within 10^4 of its "
+            "peak:", "",
             "| eta | a' | median abs diff | worst |", "| --- | --- | --- | --- |",
         ]  # fmt: skip
         for ei, eta in enumerate(run.etas):
@@ -165,6 +166,7 @@ def interpolation(lines, check_run):
                     ours_bins.append(np.trapezoid(v * rr, rr) / np.trapezoid(rr, rr))
                 ours = np.array(ours_bins)
                 ok = (u > 0.05) & (u < 20) & (err[1:-1] < 0.02 * mass[1:-1]) & (mass[1:-1] > 0)
+                ok &= direct > 1e-4 * direct[u > 0.05].max()
                 d = np.abs(ours[ok] / direct[ok] - 1.0)
                 lines.append(f"| {eta:g} | {ap:g} | {100 * np.median(d):.2f} % | {100 * np.max(d):.2f} % |")
         lines.append("")
@@ -172,7 +174,8 @@ def interpolation(lines, check_run):
     ei = int(np.argmin(np.abs(tab.etas - 1.4)))
     others = [i for i in range(tab.etas.size) if i != ei]
     lines += ["Index, leave-one-out: the node eta = 1.4 rebuilt by cubic interpolation from the other nodes "
-              f"({tab.etas[others].tolist()}), flux per radial bin, g = 0, radii 0.05-20 mfp:", "",
+              f"({tab.etas[others].tolist()}), flux per radial bin, g = 0, radii 0.05-20 mfp where the flux is "
+              "within 10^4 of its peak:", "",
               "| a' | median abs diff | worst |", "| --- | --- | --- |"]  # fmt: skip
     from layerlux.profiles.exact import _lagrange
 
@@ -182,7 +185,7 @@ def interpolation(lines, check_run):
         cw = tab.count_weights(0, ap)
         ref = np.log(np.maximum(tab.H[0][ei, 1:-1, :, 0] @ cw, 1e-300))
         est = sum(w * np.log(np.maximum(tab.H[0][others[i], 1:-1, :, 0] @ cw, 1e-300)) for i, w in zip(idx, wts))
-        ok = (x > 0.05) & (x < 20)
+        ok = (x > 0.05) & (x < 20) & (ref > np.log(1e-4) + ref[(x > 0.05)].max())
         d = np.abs(np.exp(est[ok] - ref[ok]) - 1.0)
         lines.append(f"| {ap:g} | {100 * np.median(d):.2f} % | {100 * np.max(d):.2f} % |")
     lines.append("")
@@ -199,8 +202,8 @@ def accuracy_map(lines, out: Path):
     u = np.geomspace(0.05, 30.0, 40)  # transport mean free paths
     fig, axes = plt.subplots(1, len(etas), figsize=(13, 4), dpi=110, sharey=True)
     lines += ["## 4. Accuracy map: diffusion (Kienle-Patterson exitance) against exact, Q at view 0", "",
-              "Median |Q_diffusion / Q_exact - 1| over the radii in each band (transport mean free paths), "
-              "g = 0; the plot has every radius.", "",
+              "Median |Q_diffusion / Q_exact - 1| over the radii in each band (transport mean free paths) where "
+              "the exact Q is within 10^4 of its value at 0.05 mfp (beyond, '-' and blank in the plot), g = 0.", "",
               "| eta | a' | 0.05-0.5 mfp | 0.5-2 | 2-10 | 10-30 |", "| --- | --- | --- | --- | --- | --- |"]  # fmt: skip
     for ax, eta in zip(axes, etas):
         err = np.zeros((aps.size, u.size))
@@ -210,18 +213,22 @@ def accuracy_map(lines, out: Path):
             qd = radiance(st, u, model="diffusion")[0]
             with np.errstate(divide="ignore", invalid="ignore"):
                 err[i] = np.abs(qd / qe - 1.0)
+            # only where the light has fallen less than 10^4-fold from its value at 0.05 mfp (as a measurement sees it)
+            err[i, qe < 1e-4 * qe[0]] = np.nan
             bands = [(0.05, 0.5), (0.5, 2), (2, 10), (10, 30)]
             cells = []
             for lo, hi in bands:
                 m = (u >= lo) & (u < hi) & np.isfinite(err[i])
                 cells.append(f"{100 * np.median(err[i, m]):.0f} %" if m.any() else "-")
             lines.append(f"| {eta:g} | {ap:g} | " + " | ".join(cells) + " |")
-        im = ax.pcolormesh(u, np.arange(aps.size), np.log10(np.clip(err, 1e-3, 10)), vmin=-3, vmax=1, cmap="magma")
+        im = ax.pcolormesh(u, np.arange(aps.size), np.log10(np.clip(err, 1e-3, 10)), vmin=-3, vmax=1, cmap="magma",
+                           shading="nearest")
         ax.set_xscale("log")
         ax.set_yticks(np.arange(aps.size), [f"{a:g}" for a in aps])
         ax.set_xlabel("r (transport mean free paths)")
         ax.set_title(f"eta = {eta:g}")
-        cs = ax.contour(u, np.arange(aps.size), err, levels=[0.02, 0.05, 0.2], colors=["w", "c", "y"], linewidths=1)
+        cs = ax.contour(u, np.arange(aps.size), np.nan_to_num(err, nan=10.0), levels=[0.02, 0.05, 0.2],
+                        colors=["w", "c", "y"], linewidths=1)
         ax.clabel(cs, fmt=lambda v: f"{100 * v:.0f}%", fontsize=7)
     axes[0].set_ylabel("reduced albedo a'")
     fig.colorbar(im, ax=axes, label="log10 |diffusion / exact - 1|")

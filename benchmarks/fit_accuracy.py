@@ -60,11 +60,13 @@ TARGET_SS, TARGET_SA, TARGET_D = 0.03, 0.10, 0.10
 #: reduced albedo above which diffusion is expected to hold (for the summaries)
 DIFFUSIVE = 0.95
 #: (label, fit keywords) of the models compared in section 2
+#: all of them diffusion (model="diffusion"): this report measures the fast mode's options; the exact model's
+#: accuracy is in benchmarks/reports/exact/ (the fit's default is now the exact model wherever it exists)
 MODELS = [
-    ("point + exitance (default)", dict(source="point", radiance_model="exitance")),
-    ("extended + exitance", dict(source="extended", radiance_model="exitance")),
-    ("point + kp", dict(source="point", radiance_model="kp")),
-    ("point + lambertian (R_d)", dict(source="point", radiance_model="lambertian")),
+    ("point + exitance (diffusion's default)", dict(model="diffusion", source="point", radiance_model="exitance")),
+    ("extended + exitance", dict(model="diffusion", source="extended", radiance_model="exitance")),
+    ("point + kp", dict(model="diffusion", source="point", radiance_model="kp")),
+    ("point + lambertian (R_d)", dict(model="diffusion", source="point", radiance_model="lambertian")),
 ]
 RELATIVE = ["apple", "marble", "skin2", "wholemilk"]
 #: (label, layer, known substrate): marble over skin1 (indices 1.5 / 1.3, as in the profiles core's
@@ -111,7 +113,8 @@ def model_appearance(stack: LayerStack, cfg: SynthConfig) -> Appearance:
     dr = cfg.pitch_mm / 2.0
     n = int(math.ceil(r_max / dr))
     edges = np.arange(n + 1) * dr
-    fm = ForwardModel(edges[:-1], edges[1:], r_min_mm=1e-3 * min(float(np.min(layer.mfp)) for layer in stack.layers))
+    fm = ForwardModel(edges[:-1], edges[1:], model="diffusion",
+                      r_min_mm=1e-3 * min(float(np.min(layer.mfp)) for layer in stack.layers))  # fmt: skip
     L = fm.predict(stack) / math.pi
     return Appearance(edges, L, np.zeros_like(L), "diffusion", {"source": "fit forward model (point + exitance)"})
 
@@ -186,7 +189,8 @@ def radiance_vs_mc(apps: dict, lines: list[str]) -> dict:
         mfp = stack.layers[0].mfp
         Qmc = math.pi * app.L
         for src, rm in combos:
-            fm = ForwardModel(e[:-1], e[1:], radiance_model=rm, source=src, r_min_mm=1e-3 * float(np.min(mfp)))
+            fm = ForwardModel(e[:-1], e[1:], model="diffusion", radiance_model=rm, source=src,
+                              r_min_mm=1e-3 * float(np.min(mfp)))  # fmt: skip
             M = fm.predict(stack)
             cells = []
             for a, b in BANDS:
@@ -316,7 +320,7 @@ def main(argv=None) -> int:
         stack = LayerStack.preset(name)
         truth = stack.layers[0]
         prof = acquire(model_appearance(stack, cfgs[name]), stack, cfgs[name], 300 + i)
-        res, notes, dt = fit(prof, semi_template(truth), ["sigma_a", "sigma_s_prime"])
+        res, notes, dt = fit(prof, semi_template(truth), ["sigma_a", "sigma_s_prime"], model="diffusion")
         if res is None:
             lines.append(f"| {name} | error: {notes} | | | | |")
             continue
@@ -382,7 +386,7 @@ def main(argv=None) -> int:
         stack, app = apps[name]
         truth = stack.layers[0]
         prof = acquire(app, stack, cfgs[name], 600 + i, white=False)
-        res, notes, dt = fit(prof, semi_template(truth), ["sigma_a", "sigma_s_prime"])
+        res, notes, dt = fit(prof, semi_template(truth), ["sigma_a", "sigma_s_prime"], model="diffusion")
         if res is None:
             lines.append(f"| {name} | error: {notes} | | | | | | no |")
             continue

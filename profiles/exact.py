@@ -82,7 +82,7 @@ def _lagrange(nodes: np.ndarray, x: float, order: int) -> tuple[np.ndarray, np.n
     i = int(np.searchsorted(nodes, x))
     lo = max(0, min(i - (k + 1) // 2, n - k))
     idx = np.arange(lo, lo + k)
-    exact = np.nonzero(np.isclose(nodes[idx], x, rtol=0, atol=1e-12))[0]
+    exact = np.nonzero(np.abs(nodes[idx] - x) <= 1e-12)[0]
     if exact.size:
         return idx[exact[:1]], np.ones(1)
     xs = nodes[idx]
@@ -164,20 +164,24 @@ class HalfspaceTable:
                    np.array(nmax), prov)  # fmt: skip
 
     # -- one node -------------------------------------------------------------------
-    def count_weights(self, gi: int, a: float) -> np.ndarray:
-        """Mean of a^n over each count bin of g node ``gi``, with the n^-3/2 density of returns, (NB,)."""
+    def count_weights(self, gi: int, a) -> np.ndarray:
+        """Mean of a^n over each count bin of g node ``gi``, with the n^-3/2 density of returns, (NB,) or (C, NB).
+
+        ``a``: an albedo, or an array of C of them.
+        """
         e = self.n_edges[gi].astype(float)
         lo, hi = e[:-1] - 0.5, e[1:] - 0.5
-        if a <= 0.0:
-            return np.zeros(lo.size)
-        c = -math.log(a)
+        a = np.asarray(a, float)
+        with np.errstate(divide="ignore"):
+            c = -np.log(np.maximum(a, 0.0))[..., None, None]  # inf for a = 0: every weight 0
         x, w = _GL4
         n = 0.5 * (lo + hi)[:, None] + 0.5 * (hi - lo)[:, None] * x[None, :]
         dens = n**-1.5
-        out = (w * dens * np.exp(-c * n)).sum(axis=1) / (w * dens).sum(axis=1)
-        single = e[1:] - e[:-1] == 1  # bins of one n: exact
-        out[single] = np.exp(-c * e[:-1][single])
-        return out
+        with np.errstate(invalid="ignore", over="ignore"):
+            out = (w * dens * np.exp(-c * n)).sum(axis=-1) / (w * dens).sum(axis=-1)
+            single = e[1:] - e[:-1] == 1  # bins of one n: exact
+            out[..., single] = np.exp(-c[..., 0] * e[:-1][single])
+        return np.nan_to_num(out, nan=0.0)
 
     @lru_cache(maxsize=256)
     def _projected(self, gi: int, ei: int, key) -> np.ndarray:
@@ -210,31 +214,32 @@ class HalfspaceTable:
         cdf[:, -1] = 1.0
         return n, np.diff(cdf, axis=1)
 
-    def tail_weights(self, gi: int, ei: int, a: float) -> tuple[np.ndarray, np.ndarray]:
-        """(n_k, weight_k): trapezoid weights of the tail mass C a^n n^-3/2 dn on the quadrature nodes."""
+    def tail_weights(self, gi: int, ei: int, a) -> tuple[np.ndarray, np.ndarray]:
+        """(n_k, weight_k): trapezoid weights of the tail mass C a^n n^-3/2 dn on the quadrature nodes, (K,) or (C, K)."""
         n, _ = self._tail_matrix(gi, ei)
         dt = _TAIL_SPAN / (_TAIL_NODES - 1)
-        with np.errstate(under="ignore"):
-            w = self.tail_c[gi, ei] * np.exp(n * math.log(a)) * n**-0.5 * dt if a > 0 else np.zeros_like(n)
-        w[0] *= 0.5
-        w[-1] *= 0.5
+        a = np.asarray(a, float)
+        with np.errstate(under="ignore", divide="ignore"):
+            la = np.log(np.maximum(a, 0.0))[..., None]
+            w = self.tail_c[gi, ei] * np.exp(n * la) * n**-0.5 * dt
+        w[..., 0] *= 0.5
+        w[..., -1] *= 0.5
         return n, w
 
     def bin_mass(self, gi: int, ei: int, a: float, q: np.ndarray, key="unkeyed") -> np.ndarray:
-        """Exit mass of every radial bin, projected on the angular vector q (M,), (X,).
+        """Exit mass of every radial bin, projected on the angular vector q (M,), (X,) or (C, X) for C albedos.
 
         ``key`` names q so that the projected table is cached (any hashable; "unkeyed" computes it afresh).
         """
         Hq = self._projected(gi, ei, key) if key != "unkeyed" else self.H[gi][ei] @ q
-        mass = Hq @ self.count_weights(gi, a)
+        mass = self.count_weights(gi, a) @ Hq.T
         _, P = self._tail_matrix(gi, ei)
         _, w = self.tail_weights(gi, ei, a)
-        mass = mass + (w @ P) * float(self.tail_ang[gi, ei] @ q)
-        return mass
+        return mass + (w @ P) * float(self.tail_ang[gi, ei] @ q)
 
     def tail_density(self, gi: int, ei: int, a: float, x: np.ndarray) -> np.ndarray:
-        """The tail's exit density per unit reduced area at radii x (no angular factor), (n,)."""
-        n, w = self.tail_weights(gi, ei, a)
+        """The tail's exit density per unit reduced area at radii x (no angular factor), (n,), for one albedo."""
+        n, w = self.tail_weights(gi, ei, float(a))
         kap = self.tail_kappa[gi, ei]
         var = kap * n
         return (w / (np.pi * var)) @ np.exp(-(x[None, :] ** 2) / var[:, None])
@@ -291,7 +296,7 @@ def _angular_vector(mu_v: float | None, M: int, cone_mu: float | None = None) ->
 
 
 def _bins_to_points(mass: np.ndarray, x_edges: np.ndarray, dln: float) -> tuple[np.ndarray, np.ndarray]:
-    """Point densities (per unit reduced area) at the log bins' centres from their masses.
+    """Point densities (per unit reduced area) at the log bins' centres from their masses (last axis).
 
     Each log bin's mean density over its annulus is divided by the ratio
     mean / centre value of a profile whose log has the local slope and
@@ -301,19 +306,18 @@ def _bins_to_points(mass: np.ndarray, x_edges: np.ndarray, dln: float) -> tuple[
     """
     e = x_edges[1:-1]
     area = np.pi * (e[1:] ** 2 - e[:-1] ** 2)
-    m = mass[1:-1]
+    m = mass[..., 1:-1]
     with np.errstate(divide="ignore", invalid="ignore"):
         y = np.log(np.where(m > _EMPTY, m / area, np.nan))
     t = np.log(np.sqrt(e[:-1] * e[1:]))
-    s = np.gradient(y, dln)
+    s = np.gradient(y, dln, axis=-1)
     k = np.zeros_like(y)
-    k[1:-1] = (y[2:] - 2 * y[1:-1] + y[:-2]) / dln**2
+    k[..., 1:-1] = (y[..., 2:] - 2 * y[..., 1:-1] + y[..., :-2]) / dln**2
     s = np.nan_to_num(s, nan=0.0)
-    k = np.nan_to_num(k, nan=0.0)
-    k = np.clip(k, -200.0, 200.0)
+    k = np.clip(np.nan_to_num(k, nan=0.0), -200.0, 200.0)
     tau = 0.5 * dln * _GL8[0]
     w = 0.5 * dln * _GL8[1]
-    num = (w[None, :] * np.exp((s[:, None] + 2.0) * tau[None, :] + 0.5 * k[:, None] * tau[None, :] ** 2)).sum(1)
+    num = (w * np.exp((s[..., None] + 2.0) * tau + 0.5 * k[..., None] * tau**2)).sum(-1)
     den = (w * np.exp(2.0 * tau)).sum()
     y = y - np.log(num / den)
     return t, np.where(np.isfinite(y), y, -np.inf)
@@ -323,49 +327,64 @@ _x8, _w8 = np.polynomial.legendre.leggauss(8)
 _GL8 = (_x8, _w8)
 
 
-def _interp_log(t: np.ndarray, y: np.ndarray, to: np.ndarray, low_slope: float) -> np.ndarray:
+def _interp_log(t: np.ndarray, y: np.ndarray, to: np.ndarray, low_slope) -> np.ndarray:
     """ln f at ln x = to from values y on the uniform grid t: cubic Hermite, a power law of slope low_slope below t[0].
 
-    Slopes are central differences, one-sided next to an empty (-inf) bin;
-    -inf (no light) in an interval that touches an empty bin, and above t[-1].
+    ``y`` (X,) or (C, X) with ``to`` (n,) or (C, n) and ``low_slope`` a
+    number or (C,).  Slopes are central differences, one-sided next to an
+    empty (-inf) bin; -inf (no light) in an interval that touches an empty
+    bin, and above t[-1].
     """
+    y2 = np.atleast_2d(y)
+    to2 = np.atleast_2d(to)
     n = t.size
     h = t[1] - t[0]
-    fin = np.isfinite(y)
-    yf = np.where(fin, y, 0.0)
-    d = np.zeros(n)
-    both = np.zeros(n, bool)
-    both[1:-1] = fin[2:] & fin[:-2]
-    d[1:-1] = np.where(both[1:-1], 0.5 * (yf[2:] - yf[:-2]), 0.0)
-    fwd = np.zeros(n, bool)
-    fwd[:-1] = ~both[:-1] & fin[:-1] & fin[1:]
-    d[:-1] = np.where(fwd[:-1], yf[1:] - yf[:-1], d[:-1])
-    bwd = np.zeros(n, bool)
-    bwd[1:] = ~both[1:] & ~fwd[1:] & fin[1:] & fin[:-1]
-    d[1:] = np.where(bwd[1:], yf[1:] - yf[:-1], d[1:])
-    s = (to - t[0]) / h
+    fin = np.isfinite(y2)
+    yf = np.where(fin, y2, 0.0)
+    d = np.zeros_like(yf)
+    both = np.zeros_like(fin)
+    both[:, 1:-1] = fin[:, 2:] & fin[:, :-2]
+    d[:, 1:-1] = np.where(both[:, 1:-1], 0.5 * (yf[:, 2:] - yf[:, :-2]), 0.0)
+    fwd = np.zeros_like(fin)
+    fwd[:, :-1] = ~both[:, :-1] & fin[:, :-1] & fin[:, 1:]
+    d[:, :-1] = np.where(fwd[:, :-1], yf[:, 1:] - yf[:, :-1], d[:, :-1])
+    bwd = np.zeros_like(fin)
+    bwd[:, 1:] = ~both[:, 1:] & ~fwd[:, 1:] & fin[:, 1:] & fin[:, :-1]
+    d[:, 1:] = np.where(bwd[:, 1:], yf[:, 1:] - yf[:, :-1], d[:, 1:])
+    s = (to2 - t[0]) / h
     i = np.clip(np.floor(s).astype(np.int64), 0, n - 2)
     u = np.clip(s - i, 0.0, 1.0)
-    u2 = u * u
-    u3 = u2 * u
-    out = (2 * u3 - 3 * u2 + 1) * yf[i] + (u3 - 2 * u2 + u) * d[i] + (-2 * u3 + 3 * u2) * yf[i + 1] + (u3 - u2) * d[i + 1]
-    out = np.where(fin[i] & fin[i + 1], out, -np.inf)
+    # the cubic of each interval in powers of u, gathered once per point (flat indices over the rows)
+    c0, c1 = yf[:, :-1], d[:, :-1]
+    c2 = 3.0 * (yf[:, 1:] - yf[:, :-1]) - 2.0 * d[:, :-1] - d[:, 1:]
+    c3 = 2.0 * (yf[:, :-1] - yf[:, 1:]) + d[:, :-1] + d[:, 1:]
+    good = fin[:, :-1] & fin[:, 1:]
+    flat = (i + (n - 1) * np.arange(i.shape[0])[:, None]).ravel()
+    out = np.take(c3, flat).reshape(i.shape)
+    out = out * u + np.take(c2, flat).reshape(i.shape)
+    out = out * u + np.take(c1, flat).reshape(i.shape)
+    out = out * u + np.take(c0, flat).reshape(i.shape)
+    out = np.where(np.take(good, flat).reshape(i.shape), out, -np.inf)
     below = s < 0
     if np.any(below):
-        first = int(np.argmax(fin)) if fin.any() else 0
-        out = np.where(below, yf[first] + low_slope * (to - t[first]) if fin.any() else -np.inf, out)
+        any_fin = fin.any(axis=-1)
+        first = np.argmax(fin, axis=-1)
+        yfirst = np.take_along_axis(yf, first[:, None], -1)
+        ext = yfirst + np.reshape(low_slope, (-1, 1)) * (to2 - t[first][:, None])
+        out = np.where(below, np.where(any_fin[:, None], ext, -np.inf), out)
     out[s > n - 1] = -np.inf
-    return out
+    return out.reshape(np.shape(to)) if np.ndim(y) == 1 else out
 
 
-def _node_log_profile(tab: HalfspaceTable, gi: int, ei: int, a_g: float, key, q: np.ndarray):
-    """(ln x centres, ln f per unit reduced area, low-end log slope) at one node."""
-    mass = tab.bin_mass(gi, ei, a_g, q, key)
+def _node_log_profile(tab: HalfspaceTable, gi: int, ei: int, a_g, key, q: np.ndarray):
+    """(ln x centres, ln f per unit reduced area (C, X), low-end log slopes (C,)) at one node, for C albedos."""
+    mass = np.atleast_2d(tab.bin_mass(gi, ei, a_g, q, key))
     t, y = _bins_to_points(mass, tab.x_edges, tab.dln_x)
-    fin = np.nonzero(np.isfinite(y[: _LOW_FIT + 2]))[0][:_LOW_FIT]
-    slope = 0.0
-    if fin.size >= 2:
-        slope = float((y[fin[-1]] - y[fin[0]]) / (t[fin[-1]] - t[fin[0]]))
+    slope = np.zeros(y.shape[0])
+    for c in range(y.shape[0]):
+        fin = np.nonzero(np.isfinite(y[c, : _LOW_FIT + 2]))[0][:_LOW_FIT]
+        if fin.size >= 2:
+            slope[c] = (y[c, fin[-1]] - y[c, fin[0]]) / (t[fin[-1]] - t[fin[0]])
     return t, y, slope
 
 
@@ -375,11 +394,13 @@ def _reduced_albedo_to_node(ap: float, g: float) -> tuple[float, float]:
     return a, (1.0 - g) / (1.0 - a * g)
 
 
-def multiple(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.ndarray,
-             view_deg: float | None, cone_deg: float = 0.0) -> np.ndarray:  # fmt: skip
-    """Multiple scattering (n >= 2) of one channel at radii r_mm, per unit entering power, (n,).
+def multiple(sigma_a, sigma_s_prime, eta: float, g: float, r_mm: np.ndarray, view_deg: float | None,
+             cone_deg: float = 0.0) -> np.ndarray:  # fmt: skip
+    """Multiple scattering (n >= 2) at radii r_mm, per unit entering power: (n,) for one channel, (C, n) for C.
 
-    Below 3e-4 transport mean free paths the value there is returned.
+    ``sigma_a``, ``sigma_s_prime``: numbers (one channel) or arrays of C
+    channels sharing ``eta`` and ``g``.  Below 3e-4 transport mean free paths
+    the value there is returned.
 
     ``view_deg`` None: the flux R(r) (mm^-2); an angle from the normal in
     air: pi times the radiance towards it (mm^-2), or with ``cone_deg`` > 0
@@ -387,8 +408,11 @@ def multiple(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: n
     with the projected-solid-angle weight (what a Monte Carlo angle bin holds).
     """
     tab = table()
-    st_p = sigma_a + sigma_s_prime
-    ap = sigma_s_prime / st_p
+    scalar = np.ndim(sigma_a) == 0 and np.ndim(sigma_s_prime) == 0
+    sa = np.atleast_1d(np.asarray(sigma_a, float))
+    ssp = np.atleast_1d(np.asarray(sigma_s_prime, float))
+    st_p = sa + ssp
+    ap = ssp / st_p
     if view_deg is None:
         key = None
     elif cone_deg > 0:
@@ -396,16 +420,16 @@ def multiple(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: n
     else:
         key = ("view", float(view_deg))
     q = _q_vector(key, tab.n_moments)
-    u = np.asarray(r_mm, float) * st_p
+    u = np.asarray(r_mm, float)[None, :] * st_p[:, None]  # (C, n): radii in transport mean free paths
     gidx, gw = _lagrange(tab.g, g, 1)
     eidx, ew = _lagrange(tab.etas, eta, 3)
-    logs = np.zeros(u.size)
-    zero = np.zeros(u.size, bool)
+    logs = np.zeros(u.shape)
+    zero = np.zeros(u.shape, bool)
     for gi, wg in zip(gidx, gw):
         a_g, c_g = _reduced_albedo_to_node(ap, float(tab.g[gi]))
         # below a tenth of the table's lowest radius (3e-4 transport mean free paths) the profile is held: the
         # low-order scattering's r^-1 rise towards the entry point has no finite value at r = 0
-        lx = np.log(np.maximum(u * c_g, 0.1 * float(tab.x_edges[1])))
+        lx = np.log(np.maximum(u * c_g[:, None], 0.1 * float(tab.x_edges[1])))
         # combine the index nodes on the bins' centres (shared by every index at this g), then interpolate once
         y = 0.0
         slope = 0.0
@@ -413,23 +437,23 @@ def multiple(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: n
             t, yi, si = _node_log_profile(tab, gi, ei, a_g, key, q)
             with np.errstate(invalid="ignore"):
                 y = y + we * yi
-            slope += we * si
-        yo = _interp_log(t, y, lx, min(max(slope, -1.5), 0.0))
+            slope = slope + we * si
+        yo = _interp_log(t, y, lx, np.clip(slope, -1.5, 0.0))
         beyond = lx > t[-1]
-        if np.any(beyond):
-            xt = np.exp(lx[beyond])
+        for c in np.nonzero(beyond.any(axis=1))[0]:
+            xt = np.exp(lx[c, beyond[c]])
             lt = 0.0
             for ei, we in zip(eidx, ew):
-                dens = tab.tail_density(gi, ei, a_g, xt) * float(tab.tail_ang[gi, ei] @ q)
+                dens = tab.tail_density(gi, ei, a_g[c], xt) * float(tab.tail_ang[gi, ei] @ q)
                 with np.errstate(divide="ignore", invalid="ignore"):
                     lt = lt + we * np.log(np.maximum(dens, 0.0))
-            yo[beyond] = lt
+            yo[c, beyond[c]] = lt
         zero |= ~np.isfinite(yo)
         # density per unit area in r: (sigma_t' c_g)^2 times that per unit reduced area
-        logs += wg * (np.where(np.isfinite(yo), yo, 0.0) + 2.0 * math.log(st_p * c_g))
+        logs += wg * (np.where(np.isfinite(yo), yo, 0.0) + 2.0 * np.log(st_p * c_g)[:, None])
     out = np.exp(logs)
     out[zero] = 0.0
-    return out
+    return out[0] if scalar else out
 
 
 @lru_cache(maxsize=64)

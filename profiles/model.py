@@ -312,8 +312,8 @@ def reflectance(stack: LayerStack, r_mm, *, model: str = "auto", tolerance: floa
     ex = _exact_layer(stack, model, tolerance)
     if ex is not None:
         layer, eta = ex
-        return _per_channel(layer, lambda sa, ssp: _exact.multiple(sa, ssp, eta, layer.g, r, None)
-                            + _exact.single_flux(sa, ssp, eta, layer.g, r))  # fmt: skip
+        R = _exact.multiple(layer.sigma_a, layer.sigma_s_prime, eta, layer.g, r, None)
+        return R + _per_channel(layer, lambda sa, ssp: _exact.single_flux(sa, ssp, eta, layer.g, r))
     r_grid, R, _ = grid_profiles(stack, r, method=method, layer_model=layer_model)
     return _resample(r_grid, R, r)
 
@@ -370,11 +370,8 @@ def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float 
     layer, eta = ex
     t_in = float(normal_transmittance(eta))
 
-    def one(sa, ssp):
-        q = t_in * _exact.multiple(sa, ssp, eta, layer.g, r, view_deg, cone_deg)
-        return q + _exact.single(sa, ssp, eta, layer.g, r, view_deg, cone_deg)
-
-    return _per_channel(layer, one)
+    q = t_in * _exact.multiple(layer.sigma_a, layer.sigma_s_prime, eta, layer.g, r, view_deg, cone_deg)
+    return q + _per_channel(layer, lambda sa, ssp: _exact.single(sa, ssp, eta, layer.g, r, view_deg, cone_deg))
 
 
 def radiance_peak(stack: LayerStack, *, view_deg: float = 0.0, cone_deg: float = 0.0, model: str = "auto",
