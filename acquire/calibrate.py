@@ -33,8 +33,8 @@ The sample, lit by power P = P_w / power_ratio, gives S(x) = k L(x), hence
 
 Q is the measured radiance towards the camera expressed as an equivalent
 Lambertian exitance per unit incident power: it equals the diffuse
-reflectance profile R_d(x) only where the sample's exitance is Lambertian (see
-shared/reference/physics_notes.md, "A camera sees radiance, not R_d").  The
+reflectance profile R_d(x) only where the sample's exitance is Lambertian (Kienle &
+Patterson, JOSA A 14(1), 246, 1997; d'Eon, "A better dipole", 2012).  The
 beam's power incident on the sample, specular reflection included, is what
 Q is per: Q is not divided by the Fresnel transmittance of the surface.
 """

@@ -3,8 +3,9 @@
 On one log grid (1e-4 .. 1e3 mm, 4096 points, as the profile grid uses):
 
 * forward transforms of analytic pairs -- a Gaussian, exp(-a r) (a cusp at 0);
-* the inverse of the dipole's closed-form transform (shared/reference/
-  physics_notes.md), against the dipole in space;
+* the inverse of the dipole's closed-form transform (each term z (1 + s d)
+  e^(-s d) / d^3 transforms to 2 pi e^(-|z| q): :mod:`layerlux.profiles.dipole`),
+  against the dipole in space;
 * a forward-inverse round trip of exp(-r)(1 + r);
 * the large-k error floor of the forward Gaussian (what a round trip and any
   forward transform of a tabulated profile inherits).

@@ -11,7 +11,7 @@ Every term of the dipole and the multipole is a point source of the form
 
 (z signed), whose zeroth-order Hankel transform with the 2 pi convention,
 F(k) = 2 pi int f(r) J0(k r) r dr, is 2 pi sgn(z) exp(-|z| q) with
-q = sqrt(sigma_tr^2 + k^2) (see shared/reference/physics_notes.md).  Both forms
+q = sqrt(sigma_tr^2 + k^2) (f_z = -d/dz [e^(-sigma_tr d) / d], and e^(-s d) / d transforms to 2 pi e^(-|z| q) / q).  Both forms
 are here so that the stack can be added in the Hankel domain without a forward
 numerical transform.
 """

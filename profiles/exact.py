@@ -55,6 +55,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 
+import numba
 import numpy as np
 
 __all__ = ["HalfspaceTable", "table", "in_range", "multiple", "single", "single_flux", "peak", "totals"]
@@ -169,19 +170,26 @@ class HalfspaceTable:
 
         ``a``: an albedo, or an array of C of them.
         """
-        e = self.n_edges[gi].astype(float)
-        lo, hi = e[:-1] - 0.5, e[1:] - 0.5
+        n, wd, single, n_single = self._count_quadrature(gi)
         a = np.asarray(a, float)
         with np.errstate(divide="ignore"):
             c = -np.log(np.maximum(a, 0.0))[..., None, None]  # inf for a = 0: every weight 0
+        with np.errstate(invalid="ignore", over="ignore"):
+            out = (wd * np.exp(-c * n)).sum(axis=-1)
+            out[..., single] = np.exp(-c[..., 0] * n_single)
+        return np.nan_to_num(out, nan=0.0)
+
+    @lru_cache(maxsize=16)
+    def _count_quadrature(self, gi: int):
+        """(n (NB, 4), normalised weights x n^-3/2 (NB, 4), one-n bins (NB,) bool, their n): the 4-point rule per bin."""
+        e = self.n_edges[gi].astype(float)
+        lo, hi = e[:-1] - 0.5, e[1:] - 0.5
         x, w = _GL4
         n = 0.5 * (lo + hi)[:, None] + 0.5 * (hi - lo)[:, None] * x[None, :]
-        dens = n**-1.5
-        with np.errstate(invalid="ignore", over="ignore"):
-            out = (w * dens * np.exp(-c * n)).sum(axis=-1) / (w * dens).sum(axis=-1)
-            single = e[1:] - e[:-1] == 1  # bins of one n: exact
-            out[..., single] = np.exp(-c[..., 0] * e[:-1][single])
-        return np.nan_to_num(out, nan=0.0)
+        wd = w * n**-1.5
+        wd = wd / wd.sum(axis=-1, keepdims=True)
+        single = e[1:] - e[:-1] == 1  # bins of one n: exact
+        return n, wd, single, e[:-1][single]
 
     @lru_cache(maxsize=256)
     def _projected(self, gi: int, ei: int, key) -> np.ndarray:
@@ -327,53 +335,70 @@ _x8, _w8 = np.polynomial.legendre.leggauss(8)
 _GL8 = (_x8, _w8)
 
 
+
 def _interp_log(t: np.ndarray, y: np.ndarray, to: np.ndarray, low_slope) -> np.ndarray:
     """ln f at ln x = to from values y on the uniform grid t: cubic Hermite, a power law of slope low_slope below t[0].
 
     ``y`` (X,) or (C, X) with ``to`` (n,) or (C, n) and ``low_slope`` a
     number or (C,).  Slopes are central differences, one-sided next to an
     empty (-inf) bin; -inf (no light) in an interval that touches an empty
-    bin, and above t[-1].
+    bin, and above t[-1].  The per-point work is a compiled loop
+    (:func:`_hermite_rows`).
     """
-    y2 = np.atleast_2d(y)
-    to2 = np.atleast_2d(to)
-    n = t.size
-    h = t[1] - t[0]
-    fin = np.isfinite(y2)
-    yf = np.where(fin, y2, 0.0)
-    d = np.zeros_like(yf)
-    both = np.zeros_like(fin)
-    both[:, 1:-1] = fin[:, 2:] & fin[:, :-2]
-    d[:, 1:-1] = np.where(both[:, 1:-1], 0.5 * (yf[:, 2:] - yf[:, :-2]), 0.0)
-    fwd = np.zeros_like(fin)
-    fwd[:, :-1] = ~both[:, :-1] & fin[:, :-1] & fin[:, 1:]
-    d[:, :-1] = np.where(fwd[:, :-1], yf[:, 1:] - yf[:, :-1], d[:, :-1])
-    bwd = np.zeros_like(fin)
-    bwd[:, 1:] = ~both[:, 1:] & ~fwd[:, 1:] & fin[:, 1:] & fin[:, :-1]
-    d[:, 1:] = np.where(bwd[:, 1:], yf[:, 1:] - yf[:, :-1], d[:, 1:])
-    s = (to2 - t[0]) / h
-    i = np.clip(np.floor(s).astype(np.int64), 0, n - 2)
-    u = np.clip(s - i, 0.0, 1.0)
-    # the cubic of each interval in powers of u, gathered once per point (flat indices over the rows)
-    c0, c1 = yf[:, :-1], d[:, :-1]
-    c2 = 3.0 * (yf[:, 1:] - yf[:, :-1]) - 2.0 * d[:, :-1] - d[:, 1:]
-    c3 = 2.0 * (yf[:, :-1] - yf[:, 1:]) + d[:, :-1] + d[:, 1:]
-    good = fin[:, :-1] & fin[:, 1:]
-    flat = (i + (n - 1) * np.arange(i.shape[0])[:, None]).ravel()
-    out = np.take(c3, flat).reshape(i.shape)
-    out = out * u + np.take(c2, flat).reshape(i.shape)
-    out = out * u + np.take(c1, flat).reshape(i.shape)
-    out = out * u + np.take(c0, flat).reshape(i.shape)
-    out = np.where(np.take(good, flat).reshape(i.shape), out, -np.inf)
-    below = s < 0
-    if np.any(below):
-        any_fin = fin.any(axis=-1)
-        first = np.argmax(fin, axis=-1)
-        yfirst = np.take_along_axis(yf, first[:, None], -1)
-        ext = yfirst + np.reshape(low_slope, (-1, 1)) * (to2 - t[first][:, None])
-        out = np.where(below, np.where(any_fin[:, None], ext, -np.inf), out)
-    out[s > n - 1] = -np.inf
+    y2 = np.ascontiguousarray(np.atleast_2d(y), dtype=float)
+    to2 = np.ascontiguousarray(np.atleast_2d(to), dtype=float)
+    slopes = np.ascontiguousarray(np.broadcast_to(np.asarray(low_slope, float), (y2.shape[0],)))
+    out = _hermite_rows(float(t[0]), float(t[1] - t[0]), y2, to2, slopes)
     return out.reshape(np.shape(to)) if np.ndim(y) == 1 else out
+
+
+@numba.njit(cache=True)
+def _hermite_rows(t0, h, y, to, low_slope):
+    C, n = y.shape
+    m = to.shape[1]
+    out = np.empty((C, m))
+    d = np.zeros(n)
+    for c in range(C):
+        for k in range(n):
+            fk = np.isfinite(y[c, k])
+            left = k > 0 and np.isfinite(y[c, k - 1])
+            right = k < n - 1 and np.isfinite(y[c, k + 1])
+            if fk and left and right:
+                d[k] = 0.5 * (y[c, k + 1] - y[c, k - 1])
+            elif fk and right:
+                d[k] = y[c, k + 1] - y[c, k]
+            elif fk and left:
+                d[k] = y[c, k] - y[c, k - 1]
+            else:
+                d[k] = 0.0
+        first = -1
+        for k in range(n):
+            if np.isfinite(y[c, k]):
+                first = k
+                break
+        for p in range(m):
+            s = (to[c, p] - t0) / h
+            if s < 0.0:
+                out[c, p] = -np.inf if first < 0 else y[c, first] + low_slope[c] * (to[c, p] - (t0 + first * h))
+                continue
+            if s > n - 1:
+                out[c, p] = -np.inf
+                continue
+            i = int(s)
+            if i > n - 2:
+                i = n - 2
+            u = s - i
+            y0 = y[c, i]
+            y1 = y[c, i + 1]
+            if not (np.isfinite(y0) and np.isfinite(y1)):
+                out[c, p] = -np.inf
+                continue
+            d0 = d[i]
+            d1 = d[i + 1]
+            c2 = 3.0 * (y1 - y0) - 2.0 * d0 - d1
+            c3 = 2.0 * (y0 - y1) + d0 + d1
+            out[c, p] = ((c3 * u + c2) * u + d0) * u + y0
+    return out
 
 
 def _node_log_profile(tab: HalfspaceTable, gi: int, ei: int, a_g, key, q: np.ndarray):
@@ -490,27 +515,26 @@ def single(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.
     ``cone_deg`` > 0 (view 0): averaged over the exit cone [0, cone_deg] with
     the weight cos(theta) dOmega, by Gauss-Legendre quadrature in sin^2(theta).
     """
-    if cone_deg > 0:
-        s2max = math.sin(math.radians(cone_deg)) ** 2
-        x, w = _GL_MU
-        out = np.zeros(np.size(r_mm))
-        for xi, wi in zip(x, w):
-            out += wi * single(sigma_a, sigma_s_prime, eta, g, r_mm, math.degrees(math.asin(math.sqrt(xi * s2max))))
-        return out
     r = np.asarray(r_mm, float)
-    sin_o = math.sin(math.radians(view_deg))
-    if sin_o <= 0.0:
-        return np.zeros(r.size)
+    if cone_deg > 0:
+        x, w = _GL_MU
+        sin_o = np.sqrt(x * math.sin(math.radians(cone_deg)) ** 2)  # nodes in sin^2(theta) over the cone
+    else:
+        sin_o = np.array([math.sin(math.radians(view_deg))])
+        w = np.ones(1)
+        if sin_o[0] <= 0.0:
+            return np.zeros(r.size)
     sin_i = sin_o / eta
-    mu_i = math.sqrt(1.0 - sin_i * sin_i)
+    mu_i = np.sqrt(1.0 - sin_i * sin_i)
     tan_i = sin_i / mu_i
     sigma_s = sigma_s_prime / (1.0 - g)
     sigma_t = sigma_a + sigma_s
     a = sigma_s / sigma_t
-    amp = a * _entry(eta) * float(_fresnel_t(mu_i, eta)) * float(_hg(-mu_i, g)) / (2.0 * eta * eta * mu_i * tan_i)
+    amp = w * a * _entry(eta) * _fresnel_t(mu_i, eta) * _hg(-mu_i, g) / (2.0 * eta * eta * mu_i * tan_i)
     rho = sigma_t * r
     with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-        out = amp * sigma_t**2 * np.exp(-rho * (1.0 + 1.0 / mu_i) / tan_i) / rho
+        out = (amp[:, None] * np.exp(-rho[None, :] * ((1.0 + 1.0 / mu_i) / tan_i)[:, None])).sum(axis=0)
+        out = out * sigma_t**2 / rho
     return np.where(r > 0, out, 0.0)
 
 

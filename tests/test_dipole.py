@@ -24,7 +24,7 @@ def _energy(layer, eta):
 @pytest.mark.parametrize("albedo", [0.01, 0.1, 0.5, 0.9, 0.99, 0.999, 0.9999])
 @pytest.mark.parametrize("eta", [1.0, 1.3, 1.5])
 def test_integral_equals_closed_form_total(albedo, eta):
-    # shared/reference/transport_benchmarks.md: 2 pi int r R_d dr equals Jensen's
+    # an analytic identity (Jensen et al. 2001, eq. 5 and its integral): 2 pi int r R_d dr equals Jensen's
     # closed-form Rd.  rtol 1e-4 as the issue asks; the quadrature above is
     # good to ~1e-7 (40000 log steps of 3e-4).
     sigma_t = 2.0

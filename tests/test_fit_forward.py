@@ -32,7 +32,7 @@ def _dipole_fluence(r, layer, eta):
 
 
 def test_dipole_fluence_transform_inverts_to_the_spatial_fluence():
-    # Analytic identity: e^{-s d}/d <-> 2 pi e^{-|z| q}/q (shared/reference/physics_notes.md).
+    # Analytic identity: e^{-s d}/d <-> 2 pi e^{-|z| q}/q (Jensen et al. 2001's dipole term; layerlux.profiles.dipole).
     layer = preset_layer("skin1")
     r = log_grid(1e-4, 2000.0, 4096)
     plan = HankelPlan(r)

@@ -1,9 +1,9 @@
 """Tests of the Monte Carlo reference, layerlux.profiles.montecarlo, and `layerlux mc`.
 
 Where the numbers come from:
-- van de Hulst slab and Giovanelli half-space: /work/shared/reference/
-  transport_benchmarks.md (van de Hulst 1980 and Giovanelli 1955, as tabulated
-  in the MCML manual, Wang & Jacques 1992, Tables 6.1 and 6.2).
+- van de Hulst slab and Giovanelli half-space: van de Hulst 1980 and
+  Giovanelli 1955, as tabulated in the MCML manual (Wang & Jacques 1992,
+  Tables 6.1 and 6.2).
 - ballistic light through a mismatched slab: the geometric series of Fresnel
   echoes (derived in the test).
 - everything else: identities the estimator satisfies by construction.
