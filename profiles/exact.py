@@ -466,12 +466,19 @@ def multiple(sigma_a, sigma_s_prime, eta: float, g: float, r_mm: np.ndarray, vie
         yo = _interp_log(t, y, lx, np.clip(slope, -1.5, 0.0))
         beyond = lx > t[-1]
         for c in np.nonzero(beyond.any(axis=1))[0]:
-            xt = np.exp(lx[c, beyond[c]])
+            # beyond the table only the diffusion asymptote is left: evaluated on 64 radii across the span
+            # asked for and interpolated in log-log (its log is smooth there: a mixture of Gaussians in x)
+            lt_req = lx[c, beyond[c]]
+            lt_grid = np.linspace(lt_req.min(), lt_req.max(), 64) if lt_req.size > 64 else lt_req
             lt = 0.0
             for ei, we in zip(eidx, ew):
-                dens = tab.tail_density(gi, ei, a_g[c], xt) * float(tab.tail_ang[gi, ei] @ q)
+                dens = tab.tail_density(gi, ei, a_g[c], np.exp(lt_grid)) * float(tab.tail_ang[gi, ei] @ q)
                 with np.errstate(divide="ignore", invalid="ignore"):
                     lt = lt + we * np.log(np.maximum(dens, 0.0))
+            if lt_req.size > 64:
+                fin = np.isfinite(lt)
+                lt = np.interp(lt_req, lt_grid[fin], lt[fin]) if fin.sum() >= 2 else np.full(lt_req.size, -np.inf)
+                lt[lt_req > lt_grid[fin].max(initial=-np.inf)] = -np.inf
             yo[c, beyond[c]] = lt
         zero |= ~np.isfinite(yo)
         # density per unit area in r: (sigma_t' c_g)^2 times that per unit reduced area
