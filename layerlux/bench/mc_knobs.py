@@ -6,9 +6,9 @@ reflectance Rd = 0.09739 and total transmittance Tt = 0.66096 are an exact
 (adding-doubling) solution quoted to five decimals (van de Hulst 1980).  In
 this module's units: sigma_a = 1.0, sigma_s' = 2.25 mm^-1, d = 0.2 mm.
 
-The simulator runs three channels as independent simulations; the slab has
-the same coefficients in all three, so each run's estimate pools them (3 N
-packets) and its standard error is sqrt(sum s_c^2) / 3.  Several runs with
+The slab is grey (the same coefficients in all three channels), so the
+simulator traces one channel and copies it: each run is N packets, its
+estimate and standard error those of that channel.  Several runs with
 different seeds give the actual error's size (RMS over the runs), to set
 beside the standard error the simulator reports.
 
@@ -34,7 +34,8 @@ VDH_RD, VDH_TT = 0.09739, 0.66096
 
 
 def _pooled(value: np.ndarray, stderr: np.ndarray) -> tuple[float, float]:
-    return float(np.mean(value)), float(np.sqrt(np.sum(np.asarray(stderr) ** 2)) / value.size)
+    """A grey material's value and standard error: its one traced channel (the others are copies)."""
+    return float(value[0]), float(stderr[0])
 
 
 def photon_counts(run) -> Section:
@@ -56,7 +57,8 @@ def photon_counts(run) -> Section:
             dT.append(Tt - VDH_TT)
             seR.append(sR)
             seT.append(sT)
-            rates.append(3 * n / max(res.elapsed_s, 1e-12))
+            traced = int(np.count_nonzero(res.n_scattering_events))  # 1 for this grey slab
+            rates.append(traced * n / max(res.elapsed_s, 1e-12))
         rms_R = math.sqrt(statistics.fmean(x * x for x in dR))
         rms_T = math.sqrt(statistics.fmean(x * x for x in dT))
         se_R, se_T = statistics.median(seR), statistics.median(seT)
@@ -64,7 +66,7 @@ def photon_counts(run) -> Section:
         t = statistics.median(times)
         rows.append(
             Row(
-                f"{n} packets per channel (3 x {n} pooled)",
+                f"{n} packets (one channel traced: the slab is grey)",
                 t,
                 seeds,
                 err,
