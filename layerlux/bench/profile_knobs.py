@@ -312,21 +312,21 @@ def multipole_and_thin(run) -> Section:
 
     # -- the thin-layer switch against Monte Carlo --------------------------------------
     taus = (0.1, 0.5, 2.0, 10.0) if quick else (0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
-    photons = 10_000 if quick else 100_000
+    photons = 30_000 if quick else 300_000  # one traced channel: the grey slab's three are copies
     models = ("diffusion", "thin", "auto")
     thin_rows = []
     per_model: dict[str, list[tuple[float, float, float, str]]] = {m: [] for m in models}
     for tau in taus:
         slab = _slab(tau)
         res = montecarlo.simulate(slab, photons, seed=11)
-        # per unit power entering (the models' convention); the three channels are
-        # identical here, so they are pooled: 3 x photons packets per estimate
-        ent = 1.0 - res.specular_reflectance
-        R_mc = float(np.mean(res.diffuse_reflectance / ent))
-        T_mc = float(np.mean(res.total_transmittance / ent))
-        R_se = float(np.sqrt(np.sum((res.diffuse_reflectance_stderr / ent) ** 2)) / 3)
-        T_se = float(np.sqrt(np.sum((res.total_transmittance_stderr / ent) ** 2)) / 3)
-        mc_name = f"Monte Carlo, 3 x {photons} packets: R {R_mc:.4f} +/- {R_se:.4f}, T {T_mc:.4f} +/- {T_se:.4f}"
+        # per unit power entering (the models' convention); the slab is grey, so the
+        # simulator traced one channel (the others are copies of it)
+        ent = 1.0 - res.specular_reflectance[0]
+        R_mc = float(res.diffuse_reflectance[0] / ent)
+        T_mc = float(res.total_transmittance[0] / ent)
+        R_se = float(res.diffuse_reflectance_stderr[0] / ent)
+        T_se = float(res.total_transmittance_stderr[0] / ent)
+        mc_name = f"Monte Carlo, {photons} packets: R {R_mc:.4f} +/- {R_se:.4f}, T {T_mc:.4f} +/- {T_se:.4f}"
         for m in models:
             t, k, _ = measure(lambda: grid_profiles(slab, layer_model=m), repeat=repeat)
             Rm = float(total_reflectance(slab, layer_model=m)[0])
