@@ -68,6 +68,8 @@ from typing import Callable
 import numba
 import numpy as np
 
+from .montecarlo import hg_scatter
+
 __all__ = ["TableGrid", "HalfspaceRun", "simulate_halfspace", "count_bins", "write_table", "load_run", "combine_runs"]
 
 #: one count bin per n up to this, then geometric bins
@@ -226,29 +228,8 @@ def _walks(rng, n_packets, g, etas, n_max, nbin_of, ln_x_lo, dln_x, n_log, one_m
                 for k in range(ne):
                     truncated[k] += W[k]
                 break
-            # Henyey-Greenstein direction (MCML's inverse CDF and rotation)
             xi = rng.random()
-            if g == 0.0:
-                ct = 2.0 * xi - 1.0
-            else:
-                tmp = (1.0 - g * g) / (1.0 - g + 2.0 * g * xi)
-                ct = (1.0 + g * g - tmp * tmp) / (2.0 * g)
-                ct = min(1.0, max(-1.0, ct))
-            st = math.sqrt(max(0.0, 1.0 - ct * ct))
-            psi = 2.0 * math.pi * rng.random()
-            cp = math.cos(psi)
-            sp = math.sin(psi)
-            if abs(uz) > 0.99999:
-                ux = st * cp
-                uy = st * sp
-                uz = ct if uz > 0.0 else -ct
-            else:
-                den = math.sqrt(1.0 - uz * uz)
-                nux = st * (ux * uz * cp - uy * sp) / den + ux * ct
-                nuy = st * (uy * uz * cp + ux * sp) / den + uy * ct
-                uz = -st * cp * den + uz * ct
-                ux = nux
-                uy = nuy
+            ux, uy, uz = hg_scatter(ux, uy, uz, g, xi, 2.0 * math.pi * rng.random())
             tau = -math.log(1.0 - rng.random())
 
 

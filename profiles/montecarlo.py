@@ -194,6 +194,31 @@ def _fresnel(n_i, n_t, cos_i):
 
 
 @numba.njit(cache=True)
+def hg_scatter(ux, uy, uz, g, xi, psi):
+    """The direction after a Henyey-Greenstein scattering of (ux, uy, uz), from a uniform xi and azimuth psi.
+
+    The inverse of the HG cumulative distribution in mu = cos(theta) and the
+    rotation of the old direction (the MCML manual's "Spin" formulas, with the
+    special case |u_z| ~ 1, where the rotation axis is undefined).
+    """
+    if g == 0.0:
+        ct = 2.0 * xi - 1.0
+    else:
+        tmp = (1.0 - g * g) / (1.0 - g + 2.0 * g * xi)
+        ct = (1.0 + g * g - tmp * tmp) / (2.0 * g)
+        ct = min(1.0, max(-1.0, ct))
+    st = math.sqrt(max(0.0, 1.0 - ct * ct))
+    cp = math.cos(psi)
+    sp = math.sin(psi)
+    if abs(uz) > 0.99999:
+        return st * cp, st * sp, (ct if uz > 0.0 else -ct)
+    den = math.sqrt(1.0 - uz * uz)
+    nux = st * (ux * uz * cp - uy * sp) / den + ux * ct
+    nuy = st * (uy * uz * cp + ux * sp) / den + uy * ct
+    return nux, nuy, -st * cp * den + uz * ct
+
+
+@numba.njit(cache=True)
 def _transport_batch(
     rng,
     n_photons,
@@ -313,31 +338,9 @@ def _transport_batch(
             abs_photon[layer] += dw
             counts[_C_EVENTS] += 1
             scattered = True
-            gl = g[layer]
             xi = rng.random()
-            if gl == 0.0:
-                ct = 2.0 * xi - 1.0
-            else:
-                tmp = (1.0 - gl * gl) / (1.0 - gl + 2.0 * gl * xi)
-                ct = (1.0 + gl * gl - tmp * tmp) / (2.0 * gl)
-                ct = min(1.0, max(-1.0, ct))
-            st = math.sqrt(1.0 - ct * ct)
             psi = 2.0 * math.pi * rng.random()
-            cp = math.cos(psi)
-            sp = math.sin(psi)
-            if abs(uz) > 0.99999:
-                # rotation axis undefined: build the new direction about z directly
-                ux = st * cp
-                uy = st * sp
-                uz = ct if uz > 0.0 else -ct
-            else:
-                den = math.sqrt(1.0 - uz * uz)
-                nux = st * (ux * uz * cp - uy * sp) / den + ux * ct
-                nuy = st * (uy * uz * cp + ux * sp) / den + uy * ct
-                nuz = -st * cp * den + uz * ct
-                ux = nux
-                uy = nuy
-                uz = nuz
+            ux, uy, uz = hg_scatter(ux, uy, uz, g[layer], xi, psi)
             if w < w_threshold:
                 if rng.random() < survival:
                     w /= survival
