@@ -12,7 +12,7 @@ history with n scattering events carries the weight a^n of the albedo.  The
 tables (:mod:`layerlux.profiles.halfspace_mc`, made by
 ``scripts/make_halfspace_tables.py``) hold, per Henyey-Greenstein g and
 refractive index, the conservative medium's exits binned in reduced radius,
-in n and in five angular moments of the exit cosine in air.  For a material:
+in n and in six angular moments (mu_o^0 .. mu_o^5) of the exit cosine in air.  For a material:
 
 1. multiple scattering (n >= 2): the bins are summed with the weights a^n
    (averaged over each count bin), which is exact up to the tables' noise;
@@ -23,7 +23,9 @@ in n and in five angular moments of the exit cosine in air.  For a material:
 2. the bins' annulus averages become point values by correcting each for the
    local log slope and curvature of the profile, then a cubic in log r;
 3. the exit radiance towards a camera at mu_o is the least-squares
-   polynomial in mu_o (degree 5) that reproduces the five moments;
+   polynomial in mu_o that reproduces the first four moments (a cubic:
+   :data:`RADIANCE_MOMENTS`), its shape smoothed along the radius
+   (:data:`ANGLE_SMOOTHING`) while the flux keeps the tallied value;
 4. index and g between the table's nodes: Lagrange interpolation of log Q at
    equal reduced albedo a' = sigma_s' / sigma_t' and reduced radius
    r sigma_t' (where the similarity relation makes the profiles nearly

@@ -13,8 +13,8 @@ Fresnel loss of the entry is a factor applied later, so the table is per
 nothing is absorbed.  Absorption is put back afterwards: a history with n
 scattering events carries weight a^n for single-scattering albedo a, so a
 table binned in n gives every albedo by a sum (the scaling and reweighting
-of Kienle & Patterson 1996 and Martinelli et al. 2007, "scaling of Monte
-Carlo simulations").
+used for tissue optics by Kienle & Patterson 1996 and by Martinelli et al.
+2007).
 
 All refractive indices of a node list are followed by *one* set of walks:
 the boundary always reflects the packet, and index k carries its own weight
@@ -51,9 +51,9 @@ References
 A. Kienle, M. S. Patterson, "Determination of the optical properties of
 turbid media from a single Monte Carlo simulation", Phys. Med. Biol. 41,
 2221 (1996).
-F. Martelli et al., "Perturbation Monte Carlo methods ..." and A. Liemert,
-A. Kienle on scaling relations; L. Wang, S. L. Jacques, L. Zheng, MCML,
-Comput. Methods Programs Biomed. 47, 131 (1995) (the propagation rules).
+M. Martinelli et al., on the scaling of Monte Carlo simulations (2007).
+L. Wang, S. L. Jacques, L. Zheng, MCML, Comput. Methods Programs Biomed. 47,
+131 (1995) (the propagation rules).
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ class TableGrid:
     x_hi: float = 300.0
     per_decade: int = 24
     n_moments: int = 6
-    n_max_transport: int = 8192
+    n_max_transport: int = 2048
 
     @property
     def dln_x(self) -> float:
