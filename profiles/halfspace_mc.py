@@ -68,7 +68,7 @@ from typing import Callable
 import numba
 import numpy as np
 
-from .montecarlo import hg_scatter
+from .montecarlo import _fresnel, hg_scatter
 
 __all__ = ["TableGrid", "HalfspaceRun", "simulate_halfspace", "count_bins", "write_table", "load_run", "combine_runs"]
 
@@ -137,18 +137,6 @@ class TableGrid:
 
 
 @numba.njit(cache=True)
-def _fresnel_out(eta, mu_i):
-    """(R, mu_o): unpolarised Fresnel reflectance from inside a medium of index eta into air, and the cosine in air."""
-    sin2_o = eta * eta * (1.0 - mu_i * mu_i)
-    if sin2_o >= 1.0:
-        return 1.0, 0.0
-    mu_o = math.sqrt(1.0 - sin2_o)
-    rs = (eta * mu_i - mu_o) / (eta * mu_i + mu_o)
-    rp = (mu_i - eta * mu_o) / (mu_i + eta * mu_o)
-    return 0.5 * (rs * rs + rp * rp), mu_o
-
-
-@numba.njit(cache=True)
 def _walks(rng, n_packets, g, etas, n_max, nbin_of, ln_x_lo, dln_x, n_log, one_minus_g, n_mom,
            H, rho2, single, truncated, counters):  # fmt: skip
     """Follow n_packets conservative walks and add to the tallies (see the module notes)."""
@@ -195,7 +183,7 @@ def _walks(rng, n_packets, g, etas, n_max, nbin_of, ln_x_lo, dln_x, n_log, one_m
                         refl = 0.0
                         mu_o = mu_i
                     else:
-                        refl, mu_o = _fresnel_out(etas[k], mu_i)
+                        refl, mu_o = _fresnel(etas[k], 1.0, mu_i)  # out into air
                     t = wk * (1.0 - refl)
                     if t > 0.0:
                         if n == 1:
