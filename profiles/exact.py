@@ -60,6 +60,8 @@ from importlib import resources
 import numba
 import numpy as np
 
+from .fresnel import fresnel_reflectance, normal_transmittance
+
 __all__ = ["HalfspaceTable", "table", "in_range", "multiple", "single", "single_flux", "peak", "totals"]
 
 TABLE_FORMAT = "layerlux.halfspace-table/1"
@@ -502,18 +504,12 @@ def _q_vector(key, M: int) -> np.ndarray:
 
 def _fresnel_t(mu_i: np.ndarray, eta: float) -> np.ndarray:
     """Fresnel transmittance from inside (index eta) into air at internal cosine mu_i."""
-    from .fresnel import fresnel_reflectance
-
     return 1.0 - fresnel_reflectance(mu_i, eta)
 
 
 def _hg(cos_s, g: float):
     """Henyey-Greenstein phase function per steradian."""
     return (1.0 - g * g) / (4.0 * np.pi * (1.0 + g * g - 2.0 * g * cos_s) ** 1.5)
-
-
-def _entry(eta: float) -> float:
-    return 1.0 - ((eta - 1.0) / (eta + 1.0)) ** 2
 
 
 def single(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.ndarray, view_deg: float,
@@ -539,7 +535,7 @@ def single(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.
     sigma_s = sigma_s_prime / (1.0 - g)
     sigma_t = sigma_a + sigma_s
     a = sigma_s / sigma_t
-    amp = w * a * _entry(eta) * _fresnel_t(mu_i, eta) * _hg(-mu_i, g) / (2.0 * eta * eta * mu_i * tan_i)
+    amp = w * a * float(normal_transmittance(eta)) * _fresnel_t(mu_i, eta) * _hg(-mu_i, g) / (2.0 * eta * eta * mu_i * tan_i)
     rho = sigma_t * r
     with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
         out = (amp[:, None] * np.exp(-rho[None, :] * ((1.0 + 1.0 / mu_i) / tan_i)[:, None])).sum(axis=0)
@@ -559,7 +555,7 @@ def peak(sigma_a: float, sigma_s_prime: float, eta: float, g: float, view_deg: f
         return 0.0
     sigma_s = sigma_s_prime / (1.0 - g)
     a = sigma_s / (sigma_a + sigma_s)
-    return math.pi * a * _entry(eta) * float(_fresnel_t(1.0, eta)) * float(_hg(-1.0, g)) / (2.0 * eta * eta)
+    return math.pi * a * float(normal_transmittance(eta)) * float(_fresnel_t(1.0, eta)) * float(_hg(-1.0, g)) / (2.0 * eta * eta)
 
 
 _xv, _wv = np.polynomial.legendre.leggauss(96)

@@ -266,7 +266,11 @@ def models_used(stack: LayerStack, model: str = "auto", *, tolerance: float = DE
     tables do not extrapolate beyond eta 1-2 and g 0-0.9.
     """
     _check_model(model, tolerance)
-    eff = effective_layers(as_stack(stack))
+    return _served_by(effective_layers(as_stack(stack)), model)
+
+
+def _served_by(eff, model: str) -> list[list[str]]:
+    """:func:`models_used` of the effective layers ``eff``, for a model name already checked."""
     if model == "diffusion":
         return [["diffusion"] * 3 for _ in eff]
     if len(eff) == 1 and eff[0][0].semi_infinite:
@@ -279,10 +283,14 @@ def models_used(stack: LayerStack, model: str = "auto", *, tolerance: float = DE
 
 
 def _exact_layer(stack: LayerStack, model: str, tolerance: float):
-    """The (layer, eta at its top) to evaluate with the tables, or None for diffusion (warned when asked for)."""
-    used = models_used(stack, model, tolerance=tolerance)
+    """The (layer, eta at its top) to evaluate with the tables, or None for diffusion (warned when asked for).
+
+    ``model`` and ``tolerance`` are checked by the public callers.
+    """
+    eff = effective_layers(as_stack(stack))
+    used = _served_by(eff, model)
     if used[0][0].startswith("exact"):
-        layer, eta_top, _ = effective_layers(as_stack(stack))[0]
+        layer, eta_top, _ = eff[0]
         return layer, eta_top
     if model == "exact":
         warnings.warn(f"{as_stack(stack).label}: model='exact' falls back to {used[0][0]}", ProfileValidityWarning,
@@ -357,7 +365,8 @@ def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float 
     what leaves exactly at r = 0 (single scattering seen from the normal) is
     :func:`radiance_peak`.  With the diffusion model Q is Kienle & Patterson's
     exitance (:mod:`layerlux.profiles.diffusion_radiance`), multiple
-    scattering only.
+    scattering only, with no angular resolution within a cone (``cone_deg``
+    has no effect there).
     """
     _check_model(model, tolerance)
     view_deg, cone_deg = _check_view(view_deg, cone_deg)
