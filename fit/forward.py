@@ -182,15 +182,32 @@ class ForwardModel:
         phi, j = surface_hat(stack, self.k, layer_model=self.layer_model, source=self.source)
         return w_phi * phi + w_j * j if w_phi else w_j * j
 
+    def served_by(self, stack: LayerStack) -> str:
+        """The profiles core's model for this stack (:func:`layerlux.profiles.models_used`), as the fit uses it.
+
+        Under "auto" a stack that only the layered Monte Carlo serves exactly is
+        fitted with diffusion: a fit that moves a thickness simulates afresh at
+        every trial (seconds each), and a fit of the coefficients alone pays a
+        simulation whenever its steps outgrow the reweighting.  "exact" takes it.
+        """
+        used = models_used(stack, self.model)[0][0]
+        if self.model == "auto" and used == "exact (Monte Carlo)":
+            return "diffusion (auto: the layered exact model is a Monte Carlo in the loop; model 'exact' takes it)"
+        return used
+
     def is_exact(self, stack: LayerStack) -> bool:
-        """Whether the profiles core serves this stack with its exact model."""
-        return models_used(stack, self.model)[0][0].startswith("exact")
+        """Whether the profiles core serves this stack with its exact model in this fit."""
+        return self.served_by(stack).startswith("exact")
 
     def describe(self, stack: LayerStack) -> str:
         """Which physics made the prediction, for the fit's record."""
-        if self.is_exact(stack):
+        used = self.served_by(stack)
+        if used == "exact (tables)":
             return "exact (tables: tabulated Monte Carlo with single scattering)"
-        return f"diffusion ({self.radiance_model} radiance, {self.layer_model} layers, {self.source} source)"
+        if used.startswith("exact"):
+            return "exact (Monte Carlo: reweighted histories, closed-form single scattering of the top layer)"
+        return (f"diffusion ({self.radiance_model} radiance, {self.layer_model} layers, {self.source} source)"
+                + (f"; {used}" if used != "diffusion" else ""))  # fmt: skip
 
     def profile_and_peak(self, stack: LayerStack) -> tuple[np.ndarray, np.ndarray]:
         """(Q(r) on the model grid ``self.r_mm``, (3, N); the part left at r = 0, (3,)), beam included when given.

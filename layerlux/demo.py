@@ -290,8 +290,9 @@ def _plot_layered(path: Path, profile, fitted: LayerStack, truth: LayerStack) ->
     plt = _plt()
     r_hi = float(profile.r_hi_mm[-1])
     r = np.linspace(0.02, r_hi, 600)
-    R_fit = profiles.reflectance(fitted, r)
-    R_true = profiles.reflectance(truth, r)
+    # diffusion: the model the fit and the renderer used (the layered exact model is a Monte Carlo run per stack)
+    R_fit = profiles.reflectance(fitted, r, model="diffusion")
+    R_true = profiles.reflectance(truth, r, model="diffusion")
     fig, (ax, axq) = plt.subplots(2, 1, figsize=(8.0, 7.0), dpi=100, sharex=True, gridspec_kw={"height_ratios": [3, 1.3]})
     pos = profile.value > 0
     for c, col in enumerate(_COLOURS):
@@ -311,7 +312,7 @@ def _plot_layered(path: Path, profile, fitted: LayerStack, truth: LayerStack) ->
     ax.set_ylim(floor, top)
     ax.set_ylabel("R(r), Q(r)  (mm$^{-2}$)")
     ax.set_title(f"layered profile: fitted ({_stack_text(fitted)}) vs ground truth ({_stack_text(truth)})\n"
-                 "(R: diffuse exitance of a point source, profiles core; Q: measured, beam of 0.15 mm)", fontsize=8)  # fmt: skip
+                 "(R: diffuse exitance of a point source, diffusion as fitted; Q: measured, beam of 0.15 mm)", fontsize=8)  # fmt: skip
     ax.grid(True, which="both", alpha=0.25)
     ax.legend(fontsize=6.5, ncol=3)
     axq.axhline(1.0, color="k", lw=0.8)
@@ -493,8 +494,8 @@ def run_demo(
         files["layered_plot"] = out / "layered_profile.png"
         with atomic_path(files["layered_plot"]) as tmp:
             _plot_layered(tmp, prof, fitted, truth)
-        totals = {"fitted": profiles.total_reflectance(fitted), "truth": profiles.total_reflectance(truth)}
-        totals.update({k: profiles.total_reflectance(s) for k, s in edits.items()})
+        totals = {k: profiles.total_reflectance(s, model="diffusion")
+                  for k, s in {"fitted": fitted, "truth": truth, **edits}.items()}  # fmt: skip
     _collect(caught, notes, "layered profile")
     clock.done("wrote layered_profile.png, " + ", ".join(f"material_{k}.json" for k in edits))
 
@@ -682,7 +683,7 @@ def summary_markdown(result: dict) -> str:
         "by the misfit) and do not cover the forward model's own error, which dominates here: the coat is under one "
         "transport mean free path thick and the base's blue channel has a reduced albedo of 0.67, where diffusion "
         "theory is poor, and the coat's thickness and coefficients trade off against the base's. Compare the "
-        "appearance, the total diffuse reflectance of each stack (profiles core):",
+        "appearance, the total diffuse reflectance of each stack (diffusion, the fit's and the renderer's model):",
         "",
         "| stack | R | G | B |",
         "| --- | --- | --- | --- |",

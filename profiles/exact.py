@@ -513,12 +513,14 @@ def _hg(cos_s, g: float):
 
 
 def single(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.ndarray, view_deg: float,
-           cone_deg: float = 0.0) -> np.ndarray:  # fmt: skip
+           cone_deg: float = 0.0, depth_mm: float = math.inf) -> np.ndarray:  # fmt: skip
     """Single scattering's Q(r) = pi L / P_incident at r > 0 towards a camera at ``view_deg`` (ring average), (n,).
 
     Zero at view 0, where all of it leaves at r = 0 (:func:`peak`).  With
     ``cone_deg`` > 0 (view 0): averaged over the exit cone [0, cone_deg] with
     the weight cos(theta) dOmega, by Gauss-Legendre quadrature in sin^2(theta).
+    ``depth_mm``: only events above this depth (the top layer of a stack: light
+    scattered at depth z leaves at r = z tan(theta_i)).
     """
     r = np.asarray(r_mm, float)
     if cone_deg > 0:
@@ -538,30 +540,35 @@ def single(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.
     amp = w * a * float(normal_transmittance(eta)) * _fresnel_t(mu_i, eta) * _hg(-mu_i, g) / (2.0 * eta * eta * mu_i * tan_i)
     rho = sigma_t * r
     with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-        out = (amp[:, None] * np.exp(-rho[None, :] * ((1.0 + 1.0 / mu_i) / tan_i)[:, None])).sum(axis=0)
+        inside = r[None, :] <= depth_mm * tan_i[:, None]
+        out = (amp[:, None] * np.exp(-rho[None, :] * ((1.0 + 1.0 / mu_i) / tan_i)[:, None]) * inside).sum(axis=0)
         out = out * sigma_t**2 / rho
     return np.where(r > 0, out, 0.0)
 
 
-def peak(sigma_a: float, sigma_s_prime: float, eta: float, g: float, view_deg: float) -> float:
+def peak(sigma_a: float, sigma_s_prime: float, eta: float, g: float, view_deg: float,
+         depth_mm: float = math.inf) -> float:  # fmt: skip
     """The part of Q concentrated at r = 0: int Q dA of single scattering at view 0 (dimensionless); 0 otherwise.
 
     At view 0 the once-scattered light that reaches the camera leaves exactly
     at the entry point: pi a T_in T_F(1) p(-1) / (2 eta^2) of the incident
     power, times pi / pi (Q is pi L).  At any other view the same light is
     spread along a line and :func:`single` gives it as a function of r.
+    ``depth_mm``: events above this depth only (a top layer): the depth
+    integral of e^(-2 tau) then carries the factor 1 - e^(-2 sigma_t depth).
     """
     if math.sin(math.radians(view_deg)) > 0.0:
         return 0.0
     sigma_s = sigma_s_prime / (1.0 - g)
     a = sigma_s / (sigma_a + sigma_s)
-    return math.pi * a * float(normal_transmittance(eta)) * float(_fresnel_t(1.0, eta)) * float(_hg(-1.0, g)) / (2.0 * eta * eta)
+    return -math.expm1(-2.0 * (sigma_a + sigma_s) * depth_mm) * math.pi * a * float(normal_transmittance(eta)) * float(_fresnel_t(1.0, eta)) * float(_hg(-1.0, g)) / (2.0 * eta * eta)
 
 
 _xv, _wv = np.polynomial.legendre.leggauss(96)
 
 
-def single_flux(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.ndarray) -> np.ndarray:
+def single_flux(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.ndarray,
+                depth_mm: float = math.inf) -> np.ndarray:  # fmt: skip
     """Single scattering's exit flux R_1(r) per unit entering power (all directions), mm^-2, (n,).
 
     R_1(r) = a sigma_t^2 int_0^inf e^(-z) p(-z/d) T_F(z/d) e^(-d) z / d^3 dz (optical depth z,
@@ -569,7 +576,9 @@ def single_flux(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm
     light is reflected back (T_F = 0), so the integral starts at
     z_0 = rho mu_c / sqrt(1 - mu_c^2); above it, Gauss-Legendre in ln(z - z_0)
     from 1e-6 min(rho, 1) to 60 optical depths resolves both the peak at
-    z ~ rho of a point near the beam and the exponential tail.
+    z ~ rho of a point near the beam and the exponential tail.  ``depth_mm``:
+    events above this depth only (the top layer of a stack): the integral
+    ends there.
     """
     r = np.asarray(r_mm, float)
     sigma_s = sigma_s_prime / (1.0 - g)
@@ -578,15 +587,35 @@ def single_flux(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm
     rho = st * r[:, None]
     mu_c = math.sqrt(1.0 - 1.0 / eta**2) if eta > 1.0 else 0.0
     z0 = rho * mu_c / math.sqrt(1.0 - mu_c * mu_c)
-    lo = np.log(1e-6 * np.minimum(np.maximum(rho, 1e-12), 1.0))
-    hi = math.log(60.0)
+    span = np.clip(st * depth_mm - z0, 0.0, 60.0) if math.isfinite(depth_mm) else np.full(z0.shape, 60.0)
+    lo = np.log(1e-6 * np.minimum(np.maximum(rho, 1e-12), np.minimum(np.maximum(span, 1e-300), 1.0)))
+    hi = np.log(np.maximum(span, 1e-300))
     v = 0.5 * (hi + lo) + 0.5 * (hi - lo) * _xv[None, :]
     ds = np.exp(v)
     z = z0 + ds
     d = np.sqrt(rho**2 + z**2)
     mu = z / d
     f = _hg(-mu, g) * _fresnel_t(mu, eta) * np.exp(-z - d) * z / d**3
-    return a * st**2 * np.sum(f * ds * 0.5 * (hi - lo) * _wv[None, :], axis=1)
+    out = a * st**2 * np.sum(f * ds * 0.5 * (hi - lo) * _wv[None, :], axis=1)
+    return np.where(span[:, 0] > 0, out, 0.0)
+
+
+def single_total(sigma_a: float, sigma_s_prime: float, eta: float, g: float, depth_mm: float = math.inf) -> float:
+    """Total single-scattering reflectance per unit entering power, of the events above ``depth_mm``.
+
+    a int 2 pi mu / (1 + mu) p(-mu) T_F(mu) (1 - e^(-tau_d (1 + 1/mu))) dmu over mu_c..1, tau_d = sigma_t
+    depth (the factor is 1 for a half-space); T_F rises like sqrt(mu - mu_c), so mu = mu_c + (1 - mu_c) t^2
+    makes the integrand smooth.
+    """
+    sigma_s = sigma_s_prime / (1.0 - g)
+    st = sigma_a + sigma_s
+    a = sigma_s / st
+    mu_c = math.sqrt(1.0 - 1.0 / eta**2) if eta > 1.0 else 0.0
+    t, w = _GL_MU
+    mu = mu_c + (1.0 - mu_c) * t * t
+    jac = 2.0 * (1.0 - mu_c) * t
+    depth = -np.expm1(-st * depth_mm * (1.0 + 1.0 / np.maximum(mu, 1e-300))) if math.isfinite(depth_mm) else 1.0
+    return a * float(np.sum(w * jac * _hg(-mu, g) * _fresnel_t(mu, eta) * 2.0 * np.pi * mu / (1.0 + mu) * depth))
 
 
 def totals(sigma_a: float, sigma_s_prime: float, eta: float, g: float) -> tuple[float, float]:
@@ -604,17 +633,7 @@ def totals(sigma_a: float, sigma_s_prime: float, eta: float, g: float) -> tuple[
         for ei, we in zip(eidx, ew):
             acc += we * math.log(max(float(tab.bin_mass(gi, ei, a_g, q).sum()), 1e-300))
         tot += wg * acc
-    # single scattering: the angular integral of the exit flux from the collimated beam, closed form in depth
-    sigma_s = sigma_s_prime / (1.0 - g)
-    a = sigma_s / (sigma_a + sigma_s)
-    # a int 2 pi mu / (1 + mu) p(-mu) T_F(mu) dmu over mu_c..1, where T_F rises like sqrt(mu - mu_c):
-    # mu = mu_c + (1 - mu_c) t^2 makes the integrand smooth
-    mu_c = math.sqrt(1.0 - 1.0 / eta**2) if eta > 1.0 else 0.0
-    t, w = _GL_MU
-    mu = mu_c + (1.0 - mu_c) * t * t
-    jac = 2.0 * (1.0 - mu_c) * t
-    s1 = a * float(np.sum(w * jac * _hg(-mu, g) * _fresnel_t(mu, eta) * 2.0 * np.pi * mu / (1.0 + mu)))
-    return math.exp(tot), s1
+    return math.exp(tot), single_total(sigma_a, sigma_s_prime, eta, g)
 
 
 _xm, _wm = np.polynomial.legendre.leggauss(64)

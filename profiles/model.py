@@ -254,16 +254,31 @@ def _check_model(model: str, tolerance: float) -> None:
         raise ValueError(f"tolerance must be a relative error in (0, 1), got {tolerance!r}")
 
 
+def _diffusion_asked(model: str, tolerance: float, method: str | None, layer_model: str) -> str:
+    """The model to use: under "auto", a diffusion option chosen by name (``layer_model`` other than "auto",
+    ``method`` other than "qfht") asks for the diffusion model it belongs to."""
+    _check_model(model, tolerance)
+    if model == "auto" and (layer_model != "auto" or (method is not None and method != "qfht")):
+        return "diffusion"
+    return model
+
+
 def models_used(stack: LayerStack, model: str = "auto", *, tolerance: float = DEFAULT_TOLERANCE) -> list[list[str]]:
     """Which model serves each effective layer and channel: a list (per layer) of 3 strings.
 
     ``"exact (tables)"``: a half-space inside the tables' range of eta and g
-    (:mod:`layerlux.profiles.exact`), which costs about what the dipole does
-    and so is what "auto" takes, whatever the tolerance.  Everything else is
-    ``"diffusion"`` (the dipole, the multipole, the thin-layer model and the
-    Hankel-domain adding), with the reason when "exact" was asked for but
-    cannot be had: there is no exact model of a layered stack yet, and the
-    tables do not extrapolate beyond eta 1-2 and g 0-0.9.
+    (:mod:`layerlux.profiles.exact`), which costs about what the dipole does.
+    ``"exact (Monte Carlo)"``: any other stack, by the reweighted Monte Carlo
+    histories of :mod:`layerlux.profiles.layered_mc` (seconds for the first
+    call of a geometry, a reweighting after it).  Diffusion's error on such
+    stacks is tens of percent near the beam (benchmarks/reports/exact), well
+    above any tolerance, so "auto" takes the Monte Carlo as well, unless its
+    estimated cost (:func:`layerlux.profiles.layered_mc.events_estimate`)
+    exceeds 5e7 scattering events per channel (1e9 for "exact"), or a
+    semi-infinite bottom layer does not absorb in some channel (its packets
+    would never end): then ``"diffusion (<why>)"``.  ``"diffusion"`` when it
+    was asked for.  ``tolerance`` is validated; no fast model is yet measured
+    to be within 2% anywhere, so it does not change the choice.
     """
     _check_model(model, tolerance)
     return _served_by(effective_layers(as_stack(stack)), model)
@@ -277,25 +292,49 @@ def _served_by(eff, model: str) -> list[list[str]]:
         layer, eta_top, _ = eff[0]
         if _exact.in_range(eta_top, layer.g):
             return [["exact (tables)"] * 3]
-        why = f"diffusion (eta {eta_top:g}, g {layer.g:g} outside the exact tables' eta 1-2, g 0-0.9)"
-        return [[why] * 3]
-    return [["diffusion (no exact model of layered or finite stacks yet)"] * 3 for _ in eff]
+    why = _mc_refusal(eff, model)
+    name = "exact (Monte Carlo)" if why is None else f"diffusion ({why})"
+    return [[name] * 3 for _ in eff]
+
+
+def _mc_refusal(eff, model: str) -> str | None:
+    """Why the layered Monte Carlo cannot serve the effective stack, or None when it can."""
+    from . import layered_mc
+
+    stack = LayerStack([layer for layer, _, _ in eff])
+    bottom = stack.layers[-1]
+    if bottom.semi_infinite and np.any(bottom.sigma_a <= 0):
+        return "a semi-infinite bottom layer without absorption has no finite Monte Carlo"
+    limit = layered_mc.EXACT_EVENTS if model == "exact" else layered_mc.AUTO_EVENTS
+    est = layered_mc.events_estimate(stack)
+    if est > limit:
+        return f"the Monte Carlo would take about {est:.1e} scattering events per channel, over the {limit:.0e} limit"
+    return None
 
 
 def _exact_layer(stack: LayerStack, model: str, tolerance: float):
-    """The (layer, eta at its top) to evaluate with the tables, or None for diffusion (warned when asked for).
+    """How the exact model serves the stack: ("tables", layer, eta), ("mc", effective stack), or None (diffusion).
 
-    ``model`` and ``tolerance`` are checked by the public callers.
+    None is warned when "exact" was asked for.  ``model`` and ``tolerance`` are checked by the public callers.
     """
     eff = effective_layers(as_stack(stack))
-    used = _served_by(eff, model)
-    if used[0][0].startswith("exact"):
+    used = _served_by(eff, model)[0][0]
+    if used == "exact (tables)":
         layer, eta_top, _ = eff[0]
-        return layer, eta_top
+        return "tables", layer, eta_top
+    if used == "exact (Monte Carlo)":
+        return "mc", LayerStack([layer for layer, _, _ in eff], name=as_stack(stack).name)
     if model == "exact":
-        warnings.warn(f"{as_stack(stack).label}: model='exact' falls back to {used[0][0]}", ProfileValidityWarning,
+        warnings.warn(f"{as_stack(stack).label}: model='exact' falls back to {used}", ProfileValidityWarning,
                       stacklevel=3)  # fmt: skip
     return None
+
+
+def _top_single(stack: LayerStack, fn) -> np.ndarray:
+    """Per channel, the closed-form single scattering of the top layer (events above its bottom face)."""
+    top = stack.layers[0]
+    return np.stack([fn(float(top.sigma_a[c]), float(top.sigma_s_prime[c]), top.eta, top.g, top.thickness)
+                     for c in range(3)])  # fmt: skip
 
 
 def _per_channel(layer: Layer, fn) -> np.ndarray:
@@ -307,19 +346,28 @@ def reflectance(stack: LayerStack, r_mm, *, model: str = "auto", tolerance: floa
     """Reflectance profile R(r) of the stack, mm^-2 per unit power entering, shape (3, n).
 
     ``model``: "exact" (radiative transfer: the tabulated Monte Carlo for a
-    half-space, single scattering included), "diffusion" (the dipole, the
+    half-space, the reweighted Monte Carlo histories of
+    :mod:`layerlux.profiles.layered_mc` for other stacks, single scattering
+    included), "diffusion" (the dipole, the
     multipole and the thin-layer model, multiple scattering only) or "auto"
     (:func:`models_used` says which serves the stack).  ``method`` selects
     the diffusion path's inverse Hankel transform ("qfht" or "fftlog"; unused
     for a single semi-infinite layer, where the dipole is evaluated directly);
     ``layer_model`` ("auto", "diffusion" or "thin") its model of finite layers
-    (:func:`_layer_transforms`).
+    (:func:`_layer_transforms`); under ``model="auto"`` choosing either of them
+    by name (``method="fftlog"``, ``layer_model`` "diffusion" or "thin") asks
+    for the diffusion model, as it does in :func:`transmittance` and the totals.
     """
-    _check_model(model, tolerance)
+    model = _diffusion_asked(model, tolerance, method, layer_model)
     r = _as_radii(r_mm)
     ex = _exact_layer(stack, model, tolerance)
+    if ex is not None and ex[0] == "mc":
+        from . import layered_mc
+
+        single = _top_single(ex[1], lambda sa, ssp, eta, g, d: _exact.single_flux(sa, ssp, eta, g, r, d))
+        return layered_mc.profiles(ex[1], r, what="R") + single
     if ex is not None:
-        layer, eta = ex
+        _, layer, eta = ex
         R = _exact.multiple(layer.sigma_a, layer.sigma_s_prime, eta, layer.g, r, None)
         return R + _per_channel(layer, lambda sa, ssp: _exact.single_flux(sa, ssp, eta, layer.g, r))
     r_grid, R, _ = grid_profiles(stack, r, method=method, layer_model=layer_model)
@@ -331,14 +379,19 @@ def transmittance(stack: LayerStack, r_mm, *, model: str = "auto", tolerance: fl
     """Diffuse transmittance profile T(r) through the bottom face, mm^-2, (3, n).
 
     Identically zero for a stack with a semi-infinite bottom layer (every
-    model).  A finite stack is served by diffusion (see :func:`models_used`).
+    model).  Under the exact model (the Monte Carlo, :func:`models_used`) it is
+    the scattered light; the ballistic part, a delta at r = 0, is not in it.
     """
-    _check_model(model, tolerance)
+    model = _diffusion_asked(model, tolerance, method, layer_model)
     r = _as_radii(r_mm)
     stack = as_stack(stack)
     if stack.semi_infinite or effective_layers(stack)[-1][0].semi_infinite:
         return np.zeros((3, r.size))
-    _exact_layer(stack, model, tolerance)  # warns when "exact" cannot be had
+    ex = _exact_layer(stack, model, tolerance)  # warns when "exact" cannot be had
+    if ex is not None:
+        from . import layered_mc
+
+        return layered_mc.profiles(ex[1], r, what="T")
     r_grid, _, T = grid_profiles(stack, r, method=method, layer_model=layer_model)
     return _resample(r_grid, T, r)
 
@@ -376,7 +429,12 @@ def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float 
         from .diffusion_radiance import radiance as diffusion_radiance
 
         return diffusion_radiance(as_stack(stack), r, view_angle_deg=view_deg)
-    layer, eta = ex
+    if ex[0] == "mc":
+        from . import layered_mc
+
+        single = _top_single(ex[1], lambda sa, ssp, eta, g, d: _exact.single(sa, ssp, eta, g, r, view_deg, cone_deg, d))
+        return layered_mc.profiles(ex[1], r, what="Q", view_deg=view_deg, cone_deg=cone_deg) + single
+    _, layer, eta = ex
     t_in = float(normal_transmittance(eta))
 
     q = t_in * _exact.multiple(layer.sigma_a, layer.sigma_s_prime, eta, layer.g, r, view_deg, cone_deg)
@@ -398,7 +456,9 @@ def radiance_peak(stack: LayerStack, *, view_deg: float = 0.0, cone_deg: float =
     ex = _exact_layer(stack, model, tolerance)
     if ex is None or view_deg > 0 or cone_deg > 0:
         return np.zeros(3)
-    layer, eta = ex
+    if ex[0] == "mc":
+        return _top_single(ex[1], lambda sa, ssp, eta, g, d: _exact.peak(sa, ssp, eta, g, 0.0, d))
+    _, layer, eta = ex
     return np.array([_exact.peak(float(layer.sigma_a[c]), float(layer.sigma_s_prime[c]), eta, layer.g, 0.0)
                      for c in range(3)])  # fmt: skip
 
@@ -415,10 +475,15 @@ def total_reflectance(stack: LayerStack, *, model: str = "auto", tolerance: floa
     Exact model: the tables' total mass at the material's albedo plus single
     scattering; diffusion: the transform at k = 0.
     """
-    _check_model(model, tolerance)
+    model = _diffusion_asked(model, tolerance, None, layer_model)
     ex = _exact_layer(stack, model, tolerance)
+    if ex is not None and ex[0] == "mc":
+        from . import layered_mc
+
+        single = _top_single(ex[1], _exact.single_total)
+        return np.clip(layered_mc.totals(ex[1])[0] + single, 0.0, 1.0)
     if ex is not None:
-        layer, eta = ex
+        _, layer, eta = ex
         return np.clip(_per_channel(layer, lambda sa, ssp: sum(_exact.totals(sa, ssp, eta, layer.g))), 0.0, 1.0)
     return np.clip(_totals(stack, layer_model).R_down[:, 0], 0.0, 1.0)
 
@@ -427,10 +492,18 @@ def total_transmittance(stack: LayerStack, *, model: str = "auto", tolerance: fl
                         layer_model: str = "auto") -> np.ndarray:  # fmt: skip
     """Total transmittance 2 pi int r T(r) dr, (3,); zero for a half-space.
 
-    With the thin-layer model it includes the unscattered light."""
-    _check_model(model, tolerance)
-    if _exact_layer(stack, model, tolerance) is not None:
+    With the thin-layer model it includes the unscattered light; under the
+    exact model (the Monte Carlo) it is the scattered light only."""
+    model = _diffusion_asked(model, tolerance, None, layer_model)
+    stack = as_stack(stack)
+    if stack.semi_infinite or effective_layers(stack)[-1][0].semi_infinite:
+        _exact_layer(stack, model, tolerance)  # warns when "exact" cannot be had
         return np.zeros(3)
+    ex = _exact_layer(stack, model, tolerance)
+    if ex is not None:
+        from . import layered_mc
+
+        return np.clip(layered_mc.totals(ex[1])[1], 0.0, 1.0)
     return np.clip(_totals(stack, layer_model).T_down[:, 0], 0.0, 1.0)
 
 

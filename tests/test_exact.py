@@ -163,8 +163,11 @@ def test_against_the_independent_monte_carlo():
 def test_models_used_and_fallback():
     assert models_used(_half_space(0.9, 1.4)) == [["exact (tables)"] * 3]
     assert models_used(_half_space(0.9, 1.4), "diffusion") == [["diffusion"] * 3]
-    out = _half_space(0.9, 2.5)
-    assert models_used(out)[0][0].startswith("diffusion (eta 2.5")
+    # outside the tables' eta the Monte Carlo serves an absorbing half-space; a very translucent one would
+    # cost ~1e10 events per channel, more than "exact" runs, and falls back to diffusion with the reason
+    assert models_used(_half_space(0.9, 2.5)) == [["exact (Monte Carlo)"] * 3]
+    out = Layer(sigma_a=1e-6, sigma_s_prime=1.0, eta=2.5, thickness=math.inf)
+    assert models_used(out)[0][0].startswith("diffusion (the Monte Carlo would take about")
     with pytest.warns(ProfileValidityWarning, match="falls back"):
         reflectance(out, [1.0], model="exact")
     with warnings.catch_warnings():

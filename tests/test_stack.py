@@ -2,6 +2,7 @@
 
 import math
 import warnings
+from functools import partial
 
 import numpy as np
 import pytest
@@ -21,6 +22,13 @@ from layerlux.profiles import (
 )
 from layerlux.profiles import reference
 from layerlux.profiles.fresnel import interface_etas
+
+# these tests cover the diffusion path of the profiles core (the exact models have tests/test_exact.py and
+# tests/test_layered_exact.py): a call that does not name a model asks for diffusion
+reflectance = partial(reflectance, model="diffusion")
+transmittance = partial(transmittance, model="diffusion")
+total_reflectance = partial(total_reflectance, model="diffusion")
+total_transmittance = partial(total_transmittance, model="diffusion")
 
 
 def _r99(r, R):

@@ -1,10 +1,18 @@
 """The two-flux thin-layer model: identities, limits, continuity, Monte Carlo."""
 
+from functools import partial
+
 import numpy as np
 import pytest
 
 from layerlux.profiles import Layer, LayerStack, preset_layer, reflectance, total_reflectance, total_transmittance
 from layerlux.profiles import montecarlo, thin_layer
+
+# these tests cover the diffusion path of the profiles core (the exact models have tests/test_exact.py and
+# tests/test_layered_exact.py): a call that does not name a model asks for diffusion
+reflectance = partial(reflectance, model="diffusion")
+total_reflectance = partial(total_reflectance, model="diffusion")
+total_transmittance = partial(total_transmittance, model="diffusion")
 
 
 @pytest.mark.parametrize("d", [1e-4, 0.05, 0.5, 5.0])

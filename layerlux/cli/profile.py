@@ -80,9 +80,18 @@ def run(args) -> int:
     kw = dict(model=args.model, tolerance=args.tolerance)
     used = profiles.models_used(stack, args.model, tolerance=args.tolerance)
     other = "diffusion" if used[0][0].startswith("exact") else "exact"
-    if args.compare and other == "exact" and profiles.models_used(stack, "exact")[0][0] != "exact (tables)":
+    if args.compare and other == "exact" and not profiles.models_used(stack, "exact")[0][0].startswith("exact"):
         raise ValueError(f"--compare: {profiles.models_used(stack, 'exact')[0][0]}, so there is nothing to compare")
 
+    if used[0][0] == "exact (Monte Carlo)":
+        import sys
+
+        from layerlux.profiles import layered_mc
+
+        eff = profiles.LayerStack([layer for layer, _, _ in profiles.effective_layers(stack)])
+        secs = layered_mc.events_estimate(eff) / layered_mc.EVENTS_PER_SECOND
+        print(f"exact model: simulating {layered_mc.DEFAULT_PACKETS:.3g} packets per distinct channel "
+              f"(about {secs:.0f} s each)", file=sys.stderr, flush=True)  # fmt: skip
     R_tot = profiles.total_reflectance(stack, **kw)
     T_tot = profiles.total_transmittance(stack, **kw)
     r99 = profiles.energy_radius(stack, 0.999)
@@ -103,12 +112,12 @@ def run(args) -> int:
     if args.basis is not None:
         basis = make_basis(args.basis_kind, choose_r_max([stack]), args.basis)
         grid = np.linspace(0.0, basis.edges_mm[-1], 8192)
-        coeffs = basis.project(grid, profiles.reflectance(stack, grid, method=args.method))
+        coeffs = basis.project(grid, profiles.reflectance(stack, grid, method=args.method, **kw))
         print(
             f"basis: {args.basis_kind}, {basis.n_functions} functions on [0, {basis.edges_mm[-1]:.4g}] mm "
             f"(99.9% energy radius of the most translucent channel)"
         )
-        print("  edge-response error per channel: " + ", ".join(f"{100 * e:.3g}%" for e in _edge_errors(basis, coeffs, grid, stack)))
+        print("  edge-response error per channel: " + ", ".join(f"{100 * e:.3g}%" for e in _edge_errors(basis, coeffs, grid, stack, kw)))
 
     if out is None and plot is None:
         return 0
@@ -165,7 +174,7 @@ def _channels_text(per_channel: list[str]) -> str:
     return ", ".join(f"{c}: {m}" for c, m in zip(CHANNELS, per_channel))
 
 
-def _edge_errors(basis, coeffs, grid, stack):
+def _edge_errors(basis, coeffs, grid, stack, kw):
     """Half-plane edge-response error of the basis approximation, per channel
     (max |difference| / max exact response, s in [-r_max/2, r_max/2])."""
     import numpy as np
@@ -174,7 +183,7 @@ def _edge_errors(basis, coeffs, grid, stack):
 
     r_max = float(basis.edges_mm[-1])
     s = np.linspace(-0.5 * r_max, 0.5 * r_max, 101)
-    exact = edge_response(grid, profiles.reflectance(stack, grid), s)
+    exact = edge_response(grid, profiles.reflectance(stack, grid, **kw), s)
     approx = basis.edge_response(coeffs, s)
     return np.max(np.abs(approx - exact), axis=1) / np.max(np.abs(exact), axis=1)
 

@@ -1,0 +1,143 @@
+"""The exact model of layered and finite stacks: reweighted Monte Carlo histories (profiles/layered_mc.py).
+
+Independent checks: the MCML-style reference of profiles/montecarlo.py (a
+separate kernel that tallies on the fly, other seeds), the tabulated
+half-space of profiles/exact.py (a different simulation and estimator), and
+analytic identities of the closed-form single scattering.  Tolerances are
+4 combined standard errors (a false alarm about once in 16000 per
+comparison) unless stated.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from layerlux.fit.forward import ForwardModel
+from layerlux.profiles import Layer, LayerStack, exact, layered_mc, montecarlo
+from layerlux.profiles.model import models_used, radiance, radiance_peak, reflectance, total_reflectance, transmittance
+
+
+def _coat_over_base(coat_sa=0.1, coat_ssp=1.0, base_sa=0.3, d=0.4, eta_coat=1.4, eta_base=1.3):
+    coat = Layer(sigma_a=coat_sa, sigma_s_prime=coat_ssp, eta=eta_coat, thickness=d, g=0.5)
+    base = Layer(sigma_a=base_sa, sigma_s_prime=1.5, eta=eta_base, thickness=math.inf, g=0.0)
+    return LayerStack((coat, base))
+
+
+def _tally_total(h, w):
+    """Tallied diffuse reflectance per entering photon and its standard error (each packet exits at most once)."""
+    x = np.where((h.side == 0) & ~h.simple, w, 0.0) / h.w_launch
+    n = h.n_photons
+    mean = x.sum() / n
+    return mean, math.sqrt(max((x @ x) / n - mean * mean, 0.0) / (n - 1))
+
+
+def _mc_total(res, c=0):
+    """The reference's scattered diffuse reflectance per entering photon, and its standard error."""
+    wl = 1.0 - res.specular_reflectance[c]
+    return (res.diffuse_reflectance[c] - res.unscattered_reflectance[c]) / wl, res.diffuse_reflectance_stderr[c] / wl
+
+
+def test_reweighted_histories_match_an_independent_simulation_at_the_new_coefficients():
+    a = _coat_over_base()
+    b = _coat_over_base(coat_sa=0.15, coat_ssp=0.85, base_sa=0.4)
+    h = layered_mc.simulate_histories(a, 0, 100_000, seed=3)
+    ss, st = layered_mc._coefficients(b, 0)
+    w = h.w0 * h.ratio(ss, st)
+    assert 0.5 < h.relative_ess(w) < 1.0
+    got, got_e = _tally_total(h, w)
+    top = b.layers[0]
+    got += exact.single_total(0.15, 0.85, top.eta, top.g, top.thickness)
+    ref, ref_e = _mc_total(montecarlo.simulate(b, 200_000, seed=11))
+    assert abs(got - ref) <= 4.0 * math.hypot(got_e, ref_e)
+    # at the simulated coefficients the ratio is exactly one
+    ss0, st0 = layered_mc._coefficients(a, 0)
+    assert np.allclose(h.ratio(ss0, st0), 1.0)
+
+
+def test_the_closed_form_top_layer_singles_are_the_simulated_ones():
+    stack = _coat_over_base(d=0.3)
+    top = stack.layers[0]
+    h = layered_mc.simulate_histories(stack, 0, 200_000, seed=5)
+    x = np.where(h.simple, h.w0, 0.0) / h.w_launch
+    n = h.n_photons
+    mean = x.sum() / n
+    err = math.sqrt((x @ x / n - mean * mean) / (n - 1))
+    s1 = exact.single_total(0.1, 1.0, top.eta, top.g, top.thickness)
+    assert abs(mean - s1) <= 4.0 * err
+    # identities of the depth-limited forms: the flux integrates to the total, and deeper layers give more
+    r = np.geomspace(1e-5, 40.0, 4000)
+    f = exact.single_flux(0.1, 1.0, top.eta, top.g, r, top.thickness)
+    integral = np.trapezoid(2 * np.pi * r * r * f, np.log(r))
+    assert integral == pytest.approx(s1, rel=2e-3)  # the trapezoid in ln r on 4000 points
+    assert exact.single_total(0.1, 1.0, 1.4, 0.5, 0.3) < exact.single_total(0.1, 1.0, 1.4, 0.5, 3.0) < exact.single_total(0.1, 1.0, 1.4, 0.5)
+    assert exact.peak(0.1, 1.0, 1.4, 0.5, 0.0, 0.3) == pytest.approx(
+        -math.expm1(-2 * (0.1 + 2.0) * 0.3) * exact.peak(0.1, 1.0, 1.4, 0.5, 0.0))
+
+
+def test_two_identical_layers_are_the_tabulated_half_space():
+    layer = Layer(sigma_a=0.05, sigma_s_prime=1.0, eta=1.4, thickness=math.inf, g=0.5)
+    split = LayerStack((layer.replace(thickness=0.7), layer))
+    whole = LayerStack((layer,))
+    assert models_used(split) == [["exact (Monte Carlo)"] * 3] * 2
+    # 0.2 to 8 transport mean free paths.  Closer to the beam, seen along the normal, the histories'
+    # radiance is 5-12% below the tables' at 0.03-0.15 mfp (measured, seeds 0-2; at 40 degrees it is
+    # within 3%): a known limit of rebuilding a sharply peaked angular shape from four moments summed
+    # over all orders, not tested here
+    r = np.geomspace(0.2, 8.0, 14)
+    for kw in (dict(cone_deg=10.0), dict(view_deg=40.0)):
+        q_mc = radiance(split, r, **kw)[0]
+        q_tab = radiance(whole, r, **kw)[0]
+        # 3e5 packets: a point's noise is 2-4% at 0.2-0.5 mfp and under 2% beyond (seeds 0-2 differ by that
+        # much), the tables' 1-2%; the worst of 14 such points is then up to ~3 combined standard errors
+        assert np.median(np.abs(q_mc / q_tab - 1)) < 0.03
+        assert np.max(np.abs(q_mc / q_tab - 1)) < 0.12
+    assert total_reflectance(split)[0] == pytest.approx(total_reflectance(whole)[0], rel=0.01)
+    # the closed form keeps the top layer's share of the peak, 1 - exp(-2 sigma_t d); the rest is tallied
+    share = -math.expm1(-2.0 * (0.05 + 1.0 / 0.5) * 0.7)
+    assert radiance_peak(split)[0] == pytest.approx(share * radiance_peak(whole)[0], rel=1e-9)
+
+
+def test_profile_integrates_to_the_total_and_finite_slabs_transmit():
+    slab = LayerStack((Layer(sigma_a=0.1, sigma_s_prime=0.9, eta=1.5, thickness=1.0, g=0.75),))
+    r = np.geomspace(1e-4, 60.0, 6000)
+    R = reflectance(slab, r, model="exact")[0]
+    T = transmittance(slab, r, model="exact")[0]
+    lr = np.log(r)
+    R_int = np.trapezoid(2 * np.pi * r * r * R, lr)
+    T_int = np.trapezoid(2 * np.pi * r * r * T, lr)
+    tot_R = total_reflectance(slab, model="exact")[0]
+    from layerlux.profiles.model import total_transmittance
+
+    tot_T = total_transmittance(slab, model="exact")[0]
+    assert R_int == pytest.approx(tot_R, rel=0.01)  # the bins' centre correction is second order
+    assert T_int == pytest.approx(tot_T, rel=0.01)
+    ref = montecarlo.simulate(slab, 200_000, seed=21)
+    wl = 1.0 - ref.specular_reflectance[0]
+    t_ref, t_err = ref.diffuse_transmittance[0] / wl, ref.diffuse_transmittance_stderr[0] / wl
+    assert abs(tot_T - t_ref) <= 4.0 * math.hypot(t_err, 2 * t_err) + 1e-4  # ours: 3e5 packets, similar noise
+    r_ref, r_err = _mc_total(ref)
+    assert abs(tot_R - r_ref) <= 4.0 * math.hypot(r_err, 2 * r_err)
+
+
+def test_a_large_step_simulates_afresh_and_a_small_one_reweights():
+    layered_mc.CACHE.clear()
+    a = _coat_over_base(base_sa=0.35)
+    total_reflectance(a, model="exact")
+    n0 = layered_mc.CACHE.simulations
+    total_reflectance(_coat_over_base(base_sa=0.37), model="exact")
+    assert layered_mc.CACHE.simulations == n0  # reweighted
+    total_reflectance(_coat_over_base(base_sa=3.5, coat_ssp=3.0), model="exact")
+    assert layered_mc.CACHE.simulations == n0 + 1  # the effective sample size fell below MIN_ESS
+
+
+def test_what_serves_what():
+    translucent = LayerStack((Layer(0.01, 1.0, 1.4, 0.5), Layer(0.0, 1.0, 1.3, math.inf)))
+    assert models_used(translucent)[0][0].startswith("diffusion (a semi-infinite bottom layer without absorption")
+    assert models_used(_coat_over_base(), "diffusion") == [["diffusion"] * 3] * 2
+    # the fit's "auto" keeps diffusion for a layered stack (a Monte Carlo per thickness trial), and says so
+    fm = ForwardModel(np.array([0.0, 0.5]), np.array([0.5, 1.0]))
+    assert fm.served_by(_coat_over_base()).startswith("diffusion (auto:")
+    assert ForwardModel(np.array([0.0]), np.array([0.5]), model="exact").is_exact(_coat_over_base())
+    with pytest.raises(ValueError, match="n_photons must be an integer >= 1000"):
+        layered_mc.simulate_histories(_coat_over_base(), 0, 10)
