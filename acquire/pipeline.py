@@ -92,6 +92,34 @@ class Measurement:
     plane: PlaneMap
 
 
+def appearance_rel_stderr(noise: dict, r_lo_mm: np.ndarray, r_hi_mm: np.ndarray) -> np.ndarray:
+    """Relative error (3, n) that a synthetic capture's Monte Carlo appearance puts into radial bins [lo, hi).
+
+    ``noise``: ``{"r_edges_mm": [...], "rel_stderr": [[...] x 3]}`` on the
+    Monte Carlo's uniform bins, as :func:`layerlux.acquire.synthetic.write_capture`
+    records it.  The picture's expected radiance carries that noise, the same
+    in every frame, so averaging pixels does not reduce it below the Monte
+    Carlo bin's own: a bin of area A holding Monte Carlo bins of area a gets
+    rel x sqrt(min(1, a / A)) (the packets it gathers).  The beam's smoothing
+    of the appearance lowers it further and is left out (conservative).
+    """
+    try:
+        e = np.asarray(noise["r_edges_mm"], dtype=float)
+        rel = np.asarray(noise["rel_stderr"], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        raise ValueError("capture.synthetic.appearance_noise must hold r_edges_mm and rel_stderr (3 lists)") from None
+    if e.ndim != 1 or e.size < 2 or rel.shape != (3, e.size - 1) or np.any(np.diff(e) <= 0):
+        raise ValueError(f"capture.synthetic.appearance_noise: rel_stderr must be (3, {max(e.size - 1, 0)}) on increasing edges")
+    rel = np.where(np.isfinite(rel) & (rel >= 0), rel, 1.0)
+    centres = 0.5 * (e[1:] + e[:-1])
+    mc_area = np.pi * (e[1:] ** 2 - e[:-1] ** 2)
+    mid = 0.5 * (np.asarray(r_lo_mm) + np.asarray(r_hi_mm))
+    area = np.pi * (np.asarray(r_hi_mm) ** 2 - np.asarray(r_lo_mm) ** 2)
+    i = np.clip(np.searchsorted(e, mid, side="right") - 1, 0, centres.size - 1)
+    out = np.stack([np.interp(mid, centres, rel[c]) for c in range(3)])
+    return out * np.sqrt(np.minimum(1.0, mc_area[i] / area))[None, :]
+
+
 def measure(capture: Capture, *, progress: Progress | None = None) -> RadialProfile:
     """Measure the radial profile Q(r) of a capture (see the module notes for the steps).
 
@@ -240,6 +268,9 @@ def _measure(cap: Capture, progress: Progress) -> Measurement:
             raise ValueError(f"the sample's profile sums to {norm:.3g} DN/s mm^2 over the bins: nothing to normalise")
         scale = np.full(3, 1.0 / norm)
         value, stderr = b.mean / norm, b.stderr / norm
+    appearance_noise = cap.synthetic.get("appearance_noise") if isinstance(cap.synthetic, dict) else None
+    if appearance_noise is not None:
+        stderr = np.hypot(stderr, value * appearance_rel_stderr(appearance_noise, b.r_lo_mm, b.r_hi_mm))
     iso = isotropy(b)
     if iso["max_deviation"] > _ISO_DEV and iso["max_z"] > _ISO_Z:
         warnings.warn(
@@ -287,6 +318,8 @@ def _measure(cap: Capture, progress: Progress) -> Measurement:
         prov["normalisation_dn_per_s_mm2"] = norm
     if cap.synthetic is not None:
         prov["synthetic"] = cap.synthetic
+    if appearance_noise is not None:
+        prov["stderr_includes"] = "the synthetic appearance's own Monte Carlo noise (capture.synthetic.appearance_noise)"
     profile = RadialProfile(
         r_mm=b.r_mm,
         r_lo_mm=b.r_lo_mm,

@@ -556,6 +556,13 @@ def write_capture(
         if not pitch_only:
             write_image(tmp / "board.png", syn.board)
         truth: dict[str, Any] = dict(syn.appearance.meta)
+        app = syn.appearance
+        if app.source == "montecarlo":
+            # the appearance's own noise, which every frame of the capture shares: acquire adds it to the error bars
+            with np.errstate(invalid="ignore", divide="ignore"):
+                rel = np.where(app.L > 0, app.L_stderr / app.L, 1.0)
+            truth["appearance_noise"] = {"r_edges_mm": [float(x) for x in app.r_edges_mm],
+                                         "rel_stderr": [[float(f"{x:.4g}") for x in row] for row in rel]}  # fmt: skip
         truth.update(
             {
                 "seed": syn.seed,

@@ -1,9 +1,9 @@
 """The exact model of layered stacks (reweighted Monte Carlo histories): accuracy against independent
 Monte Carlo runs, the cost of a fit evaluation, and how far a reweighting reaches.
 
-Run by hand (about 3 minutes on 2 cores):
+Run by hand (about 5 minutes on 2 cores):
 
-    .venv/bin/python benchmarks/bench_layered_exact.py --out benchmarks/reports/exact [--photons 2000000]
+    .venv/bin/python benchmarks/bench_layered_exact.py --out benchmarks/reports/exact [--photons 4000000]
 
 Writes ``layered.md`` in --out.  Sections:
 
@@ -72,7 +72,7 @@ def accuracy(lines, photons, seed):
     lines += [
         f"## 1. Against the independent Monte Carlo ({photons:.3g} packets per case, seed {seed})", "",
         f"Model: `model='exact'` as shipped ({layered_mc.DEFAULT_PACKETS:.3g} packets per channel, seed 0). "
-        "Bins of 0.05 transport mean free paths of the top layer, from 0.1 mfp out, where the reference's "
+        "Bins of 0.2 transport mean free paths of the top layer, from 0.1 mfp out, where the reference's "
         "standard error is under 1 %.", "",
         "| stack | Q bins | Q median | Q worst | R bins | R median | R worst | diffusion Q median |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
@@ -81,8 +81,8 @@ def accuracy(lines, photons, seed):
     for name, stack in _cases():
         t0 = time.time()
         mfp = float(stack.layers[0].mfp[0])
-        r_max = min(montecarlo.default_r_max(stack), 60.0 * mfp)
-        n_r = max(20, int(round(r_max / (0.05 * mfp))))
+        r_max = min(montecarlo.default_r_max(stack), 40.0 * mfp)
+        n_r = max(20, int(round(r_max / (0.2 * mfp))))
         res = montecarlo.simulate(stack, photons, seed=seed, r_max_mm=r_max, n_r=n_r, n_theta=3)
         L, Le = res.radiance("R")
         qmc, qe = math.pi * L[0, :, 0], math.pi * Le[0, :, 0]
@@ -162,7 +162,7 @@ def reach(lines):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="benchmarks/reports/exact")
-    ap.add_argument("--photons", type=int, default=2_000_000)
+    ap.add_argument("--photons", type=int, default=4_000_000)
     ap.add_argument("--seed", type=int, default=4049)
     ap.add_argument("--quick", action="store_true", help="cost and reach only")
     args = ap.parse_args(argv)

@@ -49,11 +49,18 @@ __all__ = ["fit_profile", "default_template", "is_absolute", "capture_aperture_d
 JACOBIAN_STEP = 1e-4
 #: a coordinate this close to a bound (in unit-cube terms) is "at the bound"
 _AT_BOUND = 1e-4
+#: the fit is statistically acceptable when chi^2 is below the (1 - CHI2_P_MIN) point of the chi^2
+#: distribution with its degrees of freedom, i.e. its p-value is at least CHI2_P_MIN
+CHI2_P_MIN = 1e-3
 #: at most this many passes of fit and mean-free-path window
 _WINDOW_PASSES = 4
 
 
-def default_template(eta: float = 1.4) -> LayerStack:
+#: the index a fit without a template assumes when the profile has no sample_eta (warned and recorded)
+ASSUMED_ETA = 1.4
+
+
+def default_template(eta: float = ASSUMED_ETA) -> LayerStack:
     """A semi-infinite layer to start from: sigma_a 0.01, sigma_s' 1 mm^-1, index ``eta``."""
     return LayerStack((Layer(0.01, 1.0, eta, math.inf, name="sample"),), name="fit")
 
@@ -215,12 +222,19 @@ def fit_profile(
     for name in ("value", "stderr"):
         if not np.all(np.isfinite(getattr(profile, name))):
             raise ValueError(f"the profile's {name} holds NaN or infinite values")
+    eta_source = "the template"
     if template is None:
         if free is not None and any("." in str(f) for f in free):
             raise ValueError("free parameters name layers, but no template stack was given")
         eta = getattr(profile, "sample_eta", None)
-        template = default_template(1.4 if eta is None else float(eta))
+        template = default_template(ASSUMED_ETA if eta is None else float(eta))
         free = ["sigma_a", "sigma_s_prime"] if free is None else free
+        if eta is None and not any(str(f).split(":")[0].split(".")[-1] == "eta" for f in free):
+            eta_source = (f"assumed {ASSUMED_ETA:g}: the profile has no sample_eta (give the index, e.g. --eta, "
+                          "or fit it with --free eta)")  # fmt: skip
+            warnings.warn(f"refractive index {eta_source}", FitWarning, stacklevel=2)
+        else:
+            eta_source = "the profile's sample_eta" if eta is not None else "fitted"
     elif not isinstance(template, LayerStack):
         if isinstance(template, Layer):
             template = LayerStack((template,))
@@ -353,6 +367,7 @@ def fit_profile(
     constrained = np.isfinite(sig_theta) & (sig_theta <= limit)
 
     notes: list[str] = []
+    at_bound: list[str] = []
     for k, lab in enumerate(labels):
         if not constrained[k]:
             how = "no information" if not math.isfinite(sig_theta[k]) else (
@@ -363,23 +378,21 @@ def fit_profile(
         if uk <= _AT_BOUND or uk >= 1.0 - _AT_BOUND:
             p = param.free[c.param]
             side = "lower" if uk <= _AT_BOUND else "upper"
+            at_bound.append(c.label)
             notes.append(f"{c.label} is at its {side} bound ({p.bounds[0 if side == 'lower' else 1]:g}); its error bar is not meaningful")
     if param.scale_mode is not None:
         lo, hi = (math.log(b) for b in param.scale_bounds)
         if np.any(np.isclose(log_s[sorted(touched)], lo)) or np.any(np.isclose(log_s[sorted(touched)], hi)):
+            at_bound.append("scale")
             notes.append("the scale is at a bound")
     for text in notes:
         warnings.warn(text, FitWarning, stacklevel=2)
 
     local = [s for _, s in stages if s.algorithm in LOCAL_ALGORITHMS.values()]
     ok_stages = all(s.converged for s in local)
-    success = ok_stages and math.isfinite(chi2)
-    if not math.isfinite(chi2):
-        message = "the model could not be evaluated at the optimum (non-finite cost)"
-    elif not ok_stages:
-        message = "; ".join(f"{part}: {s.message}" for part, s in stages if s.algorithm in LOCAL_ALGORITHMS.values() and not s.converged)
-    else:
-        message = "converged" + (f" ({len(parts)} independent parts)" if len(parts) > 1 else "")
+    p_value = chi2_p_value(chi2, dof)
+    status, message = _status(chi2, dof, p_value, ok_stages, at_bound, stages, len(parts))
+    success = status == "converged"
 
     scale_val = np.exp(log_s)
     scale_err = np.zeros(3)
@@ -408,6 +421,7 @@ def fit_profile(
         "aperture_deg": fm.aperture_deg,
         "r_min_mfp": r_min_mfp,
         "source": source,
+        "eta_source": eta_source,
     }
     report(1.0)
     return FitResult(
@@ -416,11 +430,54 @@ def fit_profile(
         scale_stderr=scale_err, scale_mode=param.scale_mode, chi2=chi2, dof=dof,
         reduced_chi2=chi2 / dof if dof > 0 else math.inf, covariance_scaled=inflated, r_mm=profile.r_mm,
         data=profile.value, data_stderr=profile.stderr, model=model, residuals=res_out, mask=full._use,
-        success=success, message=message, warnings=tuple(notes), stages=tuple(stages),
+        success=success, message=message, warnings=tuple(notes), stages=tuple(stages), status=status,
+        chi2_p_value=p_value,
         n_evaluations=fm.n_evaluations, radiance_model="exact" if exact_model else radiance_model,
         layer_model=layer_model, source=source,
         view_angle_deg=float(profile.view_angle_deg), elapsed_s=time.perf_counter() - t0, provenance=prov,
     )  # fmt: skip
+
+
+def chi2_p_value(chi2: float, dof: int) -> float:
+    """P(X >= chi2) for X ~ chi^2 with ``dof`` degrees of freedom (NaN without degrees of freedom)."""
+    if dof <= 0 or not math.isfinite(chi2):
+        return math.nan
+    from scipy.stats import chi2 as chi2_dist
+
+    return float(chi2_dist.sf(chi2, dof))
+
+
+def _status(chi2, dof, p_value, ok_stages, at_bound, stages, n_parts) -> tuple[str, str]:
+    """(status, message).  Status, in order of precedence:
+
+    "failed" (non-finite cost), "not converged" (a local stage stopped
+    without meeting its tolerance), "at bound" (a parameter or the scale
+    on a bound: its value is the bound's, not the data's), "poor fit" (chi^2
+    fails the test below), else "converged".
+
+    The test: with the capture's declared error bars as the noise, chi^2 of
+    an adequate model follows the chi^2 distribution with dof degrees of
+    freedom; the fit is acceptable when P(X >= chi^2) >= CHI2_P_MIN (1e-3),
+    i.e. chi^2 below that distribution's 99.9% point (reduced chi^2 below
+    about 1 + 3.1 sqrt(2 / dof)).
+    """
+    if not math.isfinite(chi2):
+        return "failed", "the model could not be evaluated at the optimum (non-finite cost)"
+    if not ok_stages:
+        return "not converged", "; ".join(f"{part}: {s.message}" for part, s in stages
+                                          if s.algorithm in LOCAL_ALGORITHMS.values() and not s.converged)  # fmt: skip
+    red = chi2 / dof if dof > 0 else math.inf
+    if dof > 0:
+        from scipy.stats import chi2 as chi2_dist
+
+        limit = float(chi2_dist.isf(CHI2_P_MIN, dof)) / dof
+    test = (f"reduced chi^2 {red:.3g} on {dof} degrees of freedom, acceptable below {limit:.3g} "
+            f"(p >= {CHI2_P_MIN:g})") if dof > 0 else "no degrees of freedom left for a test"  # fmt: skip
+    if at_bound:
+        return "at bound", f"at bound: {', '.join(at_bound)}; {test}"
+    if dof <= 0 or not (p_value >= CHI2_P_MIN):
+        return "poor fit", f"poor fit: {test}"
+    return "converged", "converged" + (f" ({n_parts} independent parts)" if n_parts > 1 else "") + f": {test}"
 
 
 def _check_counts(mask, touched, profile, n_free, min_snr) -> None:

@@ -56,6 +56,13 @@ __all__ = [
     "model_grid",
 ]
 
+#: the exact model's beam convolution takes its far-field form (see ForwardModel._far_tail) beyond
+#: TAIL_BEAM_RADII rms radii of the beam, from where it falls below TAIL_SWITCH of its peak: the two agree
+#: within 0.1-0.4% at 10-30 rms radii (a 0.15 mm Gaussian beam on a plastic), while the transform's error
+#: grows from ~0.3% at 1e-3 of the peak to 2-3% at 1e-4 and tens of % below 1e-5
+TAIL_BEAM_RADII, TAIL_SWITCH = 20.0, 1e-3
+
+
 def beam_hat(beam_r_mm, beam, k) -> np.ndarray:
     """Hankel transform B^(k) of a binned beam profile, normalised to B^(0) = 1, (3, nk).
 
@@ -170,6 +177,13 @@ class ForwardModel:
         self.plan = HankelPlan(self.r_mm)
         self.k = self.plan.k
         self.beam_hat = None if beam is None else beam_hat(beam_r_mm, beam, self.k)
+        if beam is not None:
+            # the beam's power on each of its annuli (edges halfway between its radii, as beam_hat), per channel
+            br = np.asarray(beam_r_mm, dtype=float)
+            edges = np.concatenate([[0.0], 0.5 * (br[1:] + br[:-1]), [2 * br[-1] - (0.5 * (br[-1] + br[-2]) if br.size > 1 else 0.0)]])
+            w = np.asarray(beam, dtype=float) * np.pi * np.diff(edges**2)[None, :]
+            self._beam_r, self._beam_w = br, w / w.sum(axis=1, keepdims=True)
+            self.beam_rms_mm = float(np.sqrt(np.max(self._beam_w @ br**2)))
         # cumulative energy int_0^r Q r' dr' by the trapezoid rule in ln r (Q r^2 d ln r),
         # plus the disc below the grid where Q is flat
         self._dln = self.plan.dln
@@ -222,6 +236,7 @@ class ForwardModel:
             if self.beam_hat is None:
                 return np.maximum(Q, _FLOOR * np.max(Q, axis=-1, keepdims=True)), peak
             F = (self.plan.forward(Q) + peak[:, None]) * self.beam_hat
+            return self._far_tail(Q, self.plan.inverse(F)), np.zeros(3)
         else:
             F = self.point_hat(stack)
             if self.beam_hat is not None:
@@ -231,6 +246,35 @@ class ForwardModel:
         # (profiles.model._clip_negative): hold the model there, so that its log
         # has no cliffs where a fit explores parameters far from the data
         return np.maximum(Q, _FLOOR * np.max(Q, axis=-1, keepdims=True)), np.zeros(3)
+
+    def _far_tail(self, Q: np.ndarray, Qc: np.ndarray) -> np.ndarray:
+        """The beam-convolved exact profile Qc with its far tail computed from the point-beam profile Q.
+
+        The transform pair's result has a floor of about 1e-6 of the peak
+        (its tail below that moves with the grid: 1.5% at 1e-5 of the peak,
+        70% at 3.5e-6, between grids starting at 1e-4 and 2e-4 mm).  Far from
+        a compact beam (r beyond TAIL_BEAM_RADII rms radii of it) the
+        convolution of a profile with local log slope -s is
+        Q(r) int B(b) I0(s b) dA(b) to O((b / r)^2) (the azimuthal mean of
+        e^(s b cos phi)), so there, from where Qc falls below TAIL_SWITCH of
+        its peak, that product is used.
+        """
+        from scipy.special import i0
+
+        r = self.r_mm
+        out = Qc.copy()
+        for c in range(Q.shape[0]):
+            top = float(np.max(Qc[c]))
+            far = np.nonzero((r > TAIL_BEAM_RADII * self.beam_rms_mm) & (Qc[c] < TAIL_SWITCH * top) & (Q[c] > 0))[0]
+            if far.size:
+                j = int(far[0])
+                with np.errstate(divide="ignore"):
+                    slope = -np.gradient(np.log(np.maximum(Q[c, j:], 1e-300)), r[j:]) if r.size - j > 1 else np.zeros(1)
+                # a slope beyond 50 / (the beam's outer radius) only occurs where Q has fallen to nothing
+                s_cap = np.clip(np.nan_to_num(slope, nan=0.0, posinf=0.0), 0.0, 50.0 / float(self._beam_r[-1]))
+                factor = i0(np.outer(s_cap, self._beam_r)) @ self._beam_w[c]
+                out[c, j:] = Q[c, j:] * factor
+        return np.maximum(out, _FLOOR * np.max(out, axis=-1, keepdims=True))
 
     def profile(self, stack: LayerStack) -> np.ndarray:
         """Q(r) on the model grid ``self.r_mm`` (beam included when given), (3, N); without the r = 0 peak."""

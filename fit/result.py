@@ -115,7 +115,9 @@ class FitResult:
     mask : (3, n_bins) bool
         The bins that were fitted.
     success : bool
+        True only when ``status`` is "converged".
     message : str
+        The status with its reason and the statistical test.
     warnings : tuple of str
     stages : tuple of (str, Stage)
         (part of the fit, stage), in the order they ran.
@@ -126,6 +128,14 @@ class FitResult:
     view_angle_deg : float
     elapsed_s : float
     provenance : dict
+    status : str
+        "converged" (the optimiser met its tolerance, no parameter is at a
+        bound, and chi^2 passes the test of :func:`layerlux.fit.driver._status`:
+        p >= 1e-3 against the chi^2 distribution of its degrees of freedom,
+        with the capture's declared noise), "poor fit", "at bound",
+        "not converged" or "failed".
+    chi2_p_value : float
+        P(X >= chi2) for X ~ chi^2(dof).
     """
 
     stack: LayerStack
@@ -161,6 +171,8 @@ class FitResult:
     view_angle_deg: float
     elapsed_s: float
     provenance: dict = field(default_factory=dict)
+    status: str = ""
+    chi2_p_value: float = math.nan
 
     def __post_init__(self) -> None:
         for name in ("values", "stderr", "log_stderr", "correlation", "constrained", "scale", "scale_stderr",
@@ -205,15 +217,17 @@ class FitResult:
 
     def summary(self) -> str:
         """A few lines of text: status, parameters with errors, chi^2 and evaluations."""
-        lines = [f"fit: {'converged' if self.success else 'FAILED'} ({self.message})"]
+        lines = [f"fit: {self.status or ('converged' if self.success else 'FAILED')} ({self.message})"]
         w = max((len(s) for s in self.labels), default=5)
         for i, lab in enumerate(self.labels):
             unit = f" {self.units[i]}" if self.units[i] else ""
             err = f"+- {self.stderr[i]:.3g}" if math.isfinite(self.stderr[i]) else "(unconstrained)"
             rel = f" ({100 * self.stderr[i] / abs(self.values[i]):.2g}%)" if math.isfinite(self.stderr[i]) and self.values[i] else ""
             lines.append(f"  {lab:<{w}}  {self.values[i]:.6g} {err}{rel}{unit}")
-        lines.append(f"  chi2 {self.chi2:.4g} on {self.dof} dof (reduced {self.reduced_chi2:.3g}"
-                     + (", errors scaled by sqrt of it" if self.covariance_scaled else "") + ")")  # fmt: skip
+        lines.append(f"  chi2 {self.chi2:.4g} on {self.dof} dof (reduced {self.reduced_chi2:.3g}, p {self.chi2_p_value:.3g})"
+                     + ("; the error bars are scaled by its square root, a stand-in for the model error the "
+                        "declared noise does not cover" if self.covariance_scaled else "; the error bars are "
+                        "statistical only (no model-error term)"))  # fmt: skip
         ev = ", ".join(f"{k} {v}" for k, v in self.evaluations_by_stage.items())
         lines.append(f"  {self.n_evaluations} model evaluations ({ev}, rest Jacobian), {self.elapsed_s:.2f} s")
         for wtext in self.warnings:
@@ -237,7 +251,11 @@ class FitResult:
         return {
             "format": FIT_FORMAT,
             "success": bool(self.success),
+            "status": self.status,
             "message": self.message,
+            "chi2_p_value": _json_num(self.chi2_p_value),
+            "error_bars": ("statistical, scaled by sqrt(reduced chi^2) for unmodelled error" if self.covariance_scaled
+                           else "statistical only"),
             "parameters": params,
             "correlation": corr,
             "scale": {"mode": self.scale_mode, "value": [_json_num(x) for x in self.scale],
@@ -288,7 +306,7 @@ class FitResult:
             axr.plot(r[m], self.residuals[c, m], "o", ms=2.5, color=colours[c])
         ax.set_yscale("log")
         ax.set_ylabel("Q = pi L / P  (mm$^{-2}$)")
-        status = "converged" if self.success else "not converged"
+        status = self.status or ("converged" if self.success else "not converged")
         ax.set_title(f"{self.stack.label}\nreduced chi$^2$ {self.reduced_chi2:.3g}, {status}", fontsize=9)
         ax.legend(fontsize=7, ncol=2)
         ax.grid(True, which="both", alpha=0.25)
@@ -302,7 +320,8 @@ class FitResult:
 
     def to_summary_row(self) -> dict:
         """One flat row for a batch table: status, chi^2, evaluations, every parameter and its error."""
-        row = {"success": bool(self.success), "message": self.message, "reduced_chi2": self.reduced_chi2,
+        row = {"success": bool(self.success), "fit_status": self.status, "message": self.message,
+               "reduced_chi2": self.reduced_chi2, "chi2_p_value": self.chi2_p_value,
                "cost": self.chi2, "evaluations": self.n_evaluations, "elapsed_s": round(self.elapsed_s, 3)}  # fmt: skip
         for i, lab in enumerate(self.labels):
             row[lab] = float(self.values[i])

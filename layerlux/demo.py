@@ -245,7 +245,7 @@ def _plot_fit(path: Path, res, rows: list[dict]) -> None:
         axr.plot(r[m], res.residuals[c, m], "o", ms=2.5, color=col)
     ax.set_yscale("log")
     ax.set_ylabel("Q = pi L / P  (mm$^{-2}$)")
-    status = "converged" if res.success else "NOT converged"
+    status = res.status if res.success else f"NOT accepted: {res.status}"
     ax.set_title(f"two-layer fit ({res.layer_model} layers, {res.radiance_model} radiance): {status}, "
                  f"reduced chi$^2$ {res.reduced_chi2:.3g}\nx: bins left out of the fit", fontsize=9)  # fmt: skip
     ax.legend(fontsize=7, ncol=2)
@@ -478,7 +478,7 @@ def run_demo(
     with atomic_path(files["fit_plot"]) as tmp:
         _plot_fit(tmp, res, rows)
     n2 = sum(r["within_2sigma"] for r in rows)
-    status = "converged" if res.success else f"NOT converged ({res.message.split('; ')[0]})"
+    status = "converged" if res.success else f"NOT accepted ({res.message.split('; ')[0]})"
     clock.done(f"{status}, reduced chi2 {res.reduced_chi2:.3g}, "
                f"{res.n_evaluations} evaluations; {n2} of {len(rows)} parameters within 2 sigma of the truth; "
                "wrote material_fit.json, fit.png")  # fmt: skip
@@ -664,7 +664,7 @@ def summary_markdown(result: dict) -> str:
         f"channel free; indices given (coat {truth.layers[0].eta:g}, base {truth.layers[1].eta:g}). Forward model: "
         f"`layer_model={res.layer_model}`, `radiance_model={res.radiance_model}`, every bin with a signal-to-noise "
         "ratio of 3 or more fitted, the ones near the beam included (`r_min_mfp=None`). "
-        f"Fit {'converged' if res.success else '**did not converge** (' + res.message + ')'}; reduced chi^2 "
+        f"Fit {'converged (' + res.message + ')' if res.success else '**not accepted** (' + res.message + ')'}; reduced chi^2 "
         f"{res.reduced_chi2:.3g} on {res.dof} degrees of freedom"
         + (" (1-sigma errors scaled by its square root)" if res.covariance_scaled else "")
         + f"; {res.n_evaluations} model evaluations.",

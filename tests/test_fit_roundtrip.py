@@ -50,12 +50,16 @@ def _errors(res):
     return L.sigma_s_prime / T.sigma_s_prime - 1, L.sigma_a / T.sigma_a - 1
 
 
-def test_monte_carlo_capture_round_trip(fits):
+def test_monte_carlo_capture_round_trip(fits, apple_profile):
+    assert "Monte Carlo noise" in apple_profile.provenance["stderr_includes"]
     # The extended source (closest to the Monte Carlo, fit_accuracy.md sec. 1-2): at 1M photons apple
     # comes back with sigma_s' 5-11% low and sigma_a ~10% high; this capture (60k photons: ~3x the
     # noise) measured -5.5/-0.2/-8.8% and -4.3/-16.9/+4.5%.  Bounds: those plus a margin for the noise.
     res = fits["extended"]
-    assert res.success, res.message
+    # the error bars hold the capture's own Monte Carlo noise (60k packets: 5-10% per bin), which is as large
+    # as diffusion's model error here, so even this fit passes the chi^2 test (reduced ~0.7); with that noise
+    # left out every fit of this capture failed it (reduced chi^2 ~3e3)
+    assert res.status == "converged", res.message
     es, ea = _errors(res)
     assert np.all(np.abs(es) < 0.15), es
     assert np.all(np.abs(ea) < 0.30), ea
@@ -67,7 +71,7 @@ def test_point_source_model_error(fits):
     # its own model's captures to ~1%, fit_accuracy.md sec. 3): sigma_s' 10-20% low, sigma_a 30-50% high
     # here; the extended source is closer in sigma_s' in every channel.
     res = fits["point"]
-    assert res.success, res.message
+    assert res.status == "converged", res.message
     es, ea = _errors(res)
     assert np.all((es < 0) & (es > -0.3)), es
     assert np.all((ea > 0) & (ea < 0.8)), ea

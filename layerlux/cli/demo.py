@@ -72,7 +72,7 @@ def run(args) -> int:
     finally:
         close_bar()
     res = result["fit"]
-    print(f"fit: {'converged' if res.success else 'NOT converged'}, reduced chi2 {res.reduced_chi2:.3g}; "
+    print(f"fit: {res.status if res.success else 'NOT accepted: ' + res.status}, reduced chi2 {res.reduced_chi2:.3g}; "
           f"{sum(r['within_2sigma'] for r in result['parameters'])} of {len(result['parameters'])} parameters within "
           "2 sigma of the truth")  # fmt: skip
     for note in result["notes"]:

@@ -16,8 +16,11 @@ from layerlux.profiles.choices import RADIANCE_MODELS, SOURCES
 
 from ._common import Progress, atomic_path, check_output_path
 
-#: exit status of a fit that ran but did not converge (bad input is 2, as everywhere)
+#: exit status of a fit that ran but did not converge: nothing written (bad input is 2, as everywhere)
 EXIT_NOT_CONVERGED = 1
+#: exit status of a fit that reached an optimum the data do not accept ("poor fit": chi^2 fails its test;
+#: "at bound": a parameter sits on a bound): the result is written, with that status in its JSON
+EXIT_NOT_ACCEPTED = 3
 
 
 def register(sub) -> None:
@@ -29,7 +32,10 @@ def register(sub) -> None:
             "and write the fitted material (layerlux.material/1) with a 'fit' section: 1-sigma "
             "uncertainties, correlations, chi-square and provenance. With several profiles (a batch), "
             "write one material per profile into --out-dir and a summary.csv of all fits. "
-            "Exit status: 0 all fits converged, 1 a fit did not converge (or failed, in a batch), 2 bad input."
+            "Exit status: 0 all fits converged (optimum reached, no parameter at a bound, chi^2 passes its test: "
+            "p >= 1e-3 with the capture's declared noise), 1 a fit did not converge (nothing written for it) or "
+            "failed in a batch, 2 bad input, 3 a fit was written but is not acceptable (status 'poor fit' or "
+            "'at bound' in its JSON and the batch summary)."
         ),
     )
     p.add_argument("profiles", nargs="+", metavar="PROFILE.json", help="radial profile(s) from `layerlux acquire`")
@@ -71,6 +77,9 @@ def register(sub) -> None:
                         "default: 1 under diffusion, 0 under the exact model)")  # fmt: skip
     p.add_argument("--min-snr", type=float, default=MIN_SNR, metavar="S", help=f"lowest Q/stderr of a fitted bin (default {MIN_SNR:g})")
     p.add_argument("--seed", type=int, default=0, help="seed of the stochastic global stage")
+    p.add_argument("--global-evaluations", type=int, metavar="N",
+                   help="budget of the global stage per independent part (default: it scales with the number of "
+                        "free parameters n, max(60, 30 (n + 1)); raise it when a fit ends in a poor basin)")  # fmt: skip
     p.add_argument("--max-evaluations", type=int, metavar="N",
                    help="budget of the local stage per independent part (default 400 x (parameters + 1))")
     p.add_argument("--out", metavar="material.json", help="fitted material (one profile)")
@@ -131,6 +140,8 @@ def _options(args) -> dict:
         raise ValueError(f"--eta must be a number > 0, got {args.eta}")
     if args.max_evaluations is not None and args.max_evaluations < 1:
         raise ValueError(f"--max-evaluations must be >= 1, got {args.max_evaluations}")
+    if args.global_evaluations is not None and args.global_evaluations < 1:
+        raise ValueError(f"--global-evaluations must be >= 1, got {args.global_evaluations}")
     template, free, bounds = load_template(args.template, args.eta)
     if args.free:
         free = list(args.free)
@@ -145,7 +156,7 @@ def _options(args) -> dict:
                 model=args.model, radiance_model=args.radiance_model, layer_model=args.layer_model, source=args.source,
                 global_algorithm=args.global_algorithm, local_algorithm=args.local_algorithm, r_min_mm=args.r_min,
                 r_max_mm=args.r_max, r_min_mfp="auto" if args.r_min_mfp is None else (args.r_min_mfp or None),
-                min_snr=args.min_snr, seed=args.seed,
+                min_snr=args.min_snr, seed=args.seed, global_evaluations=args.global_evaluations,
                 local_evaluations=args.max_evaluations)  # fmt: skip
 
 
@@ -187,7 +198,7 @@ def run(args) -> int:
     print(res.summary().replace("\n  warning: ", "\n  note: "))
     for t in texts:
         print(f"layerlux fit: warning: {t}", file=sys.stderr)
-    if not res.success:
+    if res.status in ("not converged", "failed"):
         print(f"layerlux fit: error: the fit did not converge: {res.message}; nothing written", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     res.to_json(out)
@@ -196,6 +207,9 @@ def run(args) -> int:
         with atomic_path(plot) as tmp:
             res.plot(tmp)
         print(f"wrote {plot}")
+    if not res.success:
+        print(f"layerlux fit: warning: {res.message} (written with status {res.status!r})", file=sys.stderr)
+        return EXIT_NOT_ACCEPTED
     return 0
 
 
@@ -224,8 +238,8 @@ def _batch_item(path: str, name: str, out_dir: str, plots: bool, options: dict) 
         return row
     row.update(res.to_summary_row())
     row["warnings"] = " | ".join(texts)
-    if not res.success:
-        row["status"] = "not converged"
+    if res.status in ("not converged", "failed"):
+        row["status"] = res.status
         return row
     target = Path(out_dir) / f"{name}.json"
     try:
@@ -236,7 +250,7 @@ def _batch_item(path: str, name: str, out_dir: str, plots: bool, options: dict) 
     except OSError as exc:
         row["message"] = f"cannot write {target}: {exc}"
         return row
-    row["status"] = "ok"
+    row["status"] = "ok" if res.success else res.status
     row["output"] = str(target)
     return row
 
@@ -282,11 +296,15 @@ def _run_batch(args) -> int:
         if r["status"] != "ok":
             print(f"layerlux fit: {r['input']}: {r['status']}: {r['message']}", file=sys.stderr)
     print(f"{n_ok} of {len(rows)} fits converged; wrote {summary}")
-    return 0 if n_ok == len(rows) else EXIT_NOT_CONVERGED
+    if n_ok == len(rows):
+        return 0
+    written = all(r["status"] in ("ok", "poor fit", "at bound") for r in rows)
+    return EXIT_NOT_ACCEPTED if written else EXIT_NOT_CONVERGED
 
 
 def _csv(rows) -> str:
-    fixed = ["input", "name", "status", "message", "output", "success", "reduced_chi2", "cost", "evaluations", "elapsed_s"]
+    fixed = ["input", "name", "status", "message", "output", "success", "fit_status", "reduced_chi2", "chi2_p_value",
+             "cost", "evaluations", "elapsed_s"]
     extra: list[str] = []
     for r in rows:
         for k in r:
