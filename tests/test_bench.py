@@ -18,6 +18,7 @@ from layerlux.cli import main
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 #: the section titles the report must have, one per knob, in order
 TITLES = (
+    "The model of a stack: diffusion against exact",
     "Radial samples of the profile grid",
     "The Hankel method",
     "Multipole pairs and the thin-layer switch",
@@ -106,7 +107,7 @@ def test_grid_errors_are_measured_not_constant(quick):
     # of the log step (product integration, second order), so from n = 256 to 16384 (64x
     # finer) it should fall ~4000x; 100x leaves room for the reference's own floor
     _, out, _ = quick
-    body = _sections((out / "README.md").read_text(encoding="utf-8"))[TITLES[0]]
+    body = _sections((out / "README.md").read_text(encoding="utf-8"))["Radial samples of the profile grid"]
     head, rows = _tables(body)[0]
     e_col = next(i for i, h in enumerate(head) if h.startswith("error:"))
     err = {row[0].split()[2]: float(row[e_col]) for row in rows if row[0].startswith("n = ")}

@@ -1,3 +1,3 @@
 """The bench's knob keys, in report order (light: the command line lists them in --help)."""
 
-KNOBS = ("grid", "hankel", "multipole", "mc", "basis", "precompute", "storage")
+KNOBS = ("models", "grid", "hankel", "multipole", "mc", "basis", "precompute", "storage")

@@ -112,9 +112,10 @@ class BenchRun:
 
 
 def _knobs():
-    from . import basis_knobs, mc_knobs, profile_knobs, render_knobs
+    from . import basis_knobs, mc_knobs, model_knobs, profile_knobs, render_knobs
 
     return (
+        ("models", "diffusion against the exact model", model_knobs.models, 2, 4),
         ("grid", "radial samples of the profile grid", profile_knobs.radial_samples, 2, 3),
         ("hankel", "the Hankel method", profile_knobs.hankel_method, 4, 20),
         ("multipole", "multipole pairs and the thin-layer switch", profile_knobs.multipole_and_thin, 3, 8),

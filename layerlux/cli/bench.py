@@ -22,7 +22,7 @@ def register(sub) -> None:
         "bench",
         help="measure speed against accuracy for every knob; write a Markdown report with plots",
         description=(
-            "Time each knob of the pipeline (profile grid size, Hankel method, multipole pairs and the "
+            "Time each knob of the pipeline (the model of a stack: diffusion against exact; profile grid size, Hankel method, multipole pairs and the "
             "thin-layer switch, Monte Carlo photons, basis functions, transport precompute, transport "
             "storage) and measure its error against the most accurate reference available. Writes "
             "OUT/README.md and a PNG plot of error against time per knob."
