@@ -73,7 +73,9 @@ def accuracy(lines, photons, seed):
         f"## 1. Against the independent Monte Carlo ({photons:.3g} packets per case, seed {seed})", "",
         f"Model: `model='exact'` as shipped ({layered_mc.DEFAULT_PACKETS:.3g} packets per channel, seed 0). "
         "Bins of 0.2 transport mean free paths of the top layer, from 0.1 mfp out, where the reference's "
-        "standard error is under 1 %.", "",
+        "standard error is under 1 %. The reference's unscattered Fresnel echo of internal interfaces (a delta "
+        "at r = 0, which MCML's convention keeps in the first bin and the model reports as specular) is taken out "
+        "of its first bin.", "",
         "| stack | Q bins | Q median | Q worst | R bins | R median | R worst | diffusion Q median |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]  # fmt: skip
@@ -88,6 +90,15 @@ def accuracy(lines, photons, seed):
         qmc, qe = math.pi * L[0, :, 0], math.pi * Le[0, :, 0]
         wl = 1.0 - res.specular_reflectance[0]
         rmc, re_ = res.R[0] / wl, res.R_stderr[0] / wl
+        # the reference keeps the unscattered Fresnel echo of the internal interfaces in its first bin (MCML's
+        # convention); the model reports it as specular, as the top face's own reflection: take it out of both
+        # the flux and the radiance of the first bin (normal exit: inside the [0, 30] degree cone)
+        area0 = math.pi * res.r_edges_mm[1] ** 2
+        echo = float(res.unscattered_reflectance[0])
+        rmc = rmc.copy()
+        qmc = qmc.copy()
+        rmc[0] -= echo / wl / area0
+        qmc[0] -= echo / (area0 * math.sin(math.radians(30.0)) ** 2)
         qx = _bin_average(lambda r: radiance(stack, r, cone_deg=30.0, model="exact")[0], res.r_edges_mm)
         rx = _bin_average(lambda r: reflectance(stack, r, model="exact")[0], res.r_edges_mm)
         qd = _bin_average(lambda r: radiance(stack, r, model="diffusion")[0], res.r_edges_mm)

@@ -46,7 +46,7 @@ CHANNELS = ("R", "G", "B")
 NAMES = {"sigma_a": "mm^-1", "sigma_s_prime": "mm^-1", "eta": "", "thickness": "mm", "scale": ""}
 #: physical bounds used where none are given
 DEFAULT_BOUNDS = {
-    "sigma_a": (1e-5, 10.0),
+    "sigma_a": (1e-5, 100.0),
     "sigma_s_prime": (0.01, 100.0),
     "eta": (1.0, 2.0),
     "thickness": (1e-3, 50.0),
