@@ -141,3 +141,18 @@ def test_what_serves_what():
     assert ForwardModel(np.array([0.0]), np.array([0.5]), model="exact").is_exact(_coat_over_base())
     with pytest.raises(ValueError, match="n_photons must be an integer >= 1000"):
         layered_mc.simulate_histories(_coat_over_base(), 0, 10)
+
+
+def test_a_fit_that_moves_the_geometry_under_the_layered_exact_model_is_warned():
+    import warnings
+
+    from layerlux.fit import FitWarning, fit_profile
+    from test_fit import HALF, synthetic_profile
+
+    prof = synthetic_profile(HALF)
+    stack = LayerStack((Layer(0.5, 1.0, 1.4, 0.5, g=0.5), Layer(1.0, 1.5, 1.4, math.inf)))  # cheap: absorbing
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fit_profile(prof, stack, free=["0.thickness"], model="exact", local_evaluations=2, global_algorithm="none")
+    texts = [str(w.message) for w in caught if issubclass(w.category, FitWarning)]
+    assert any("every trial of thickness is a fresh simulation" in t for t in texts), texts
