@@ -32,6 +32,7 @@ from layerlux.render import (
     create_context,
     exitance_exact,
     load_mesh,
+    mesh_from_arrays,
     precompute,
     read_exr,
     srgb_to_linear,
@@ -56,7 +57,11 @@ def ctx():
 
 @pytest.fixture(scope="module")
 def scene(ctx):
-    mesh = load_mesh(REPO / "sample_data" / "bunny.ply", size_mm=30, edge_mm=1.2)
+    # the bunny remeshed to 1.2 mm edges, stored: pymeshlab's isotropic remeshing is not reproducible from one
+    # process to the next (1762 vertices in most runs, 1782 in some, measured on this machine), and the stored
+    # reference images need the same mesh every time (made by load_mesh(bunny.ply, size_mm=30, edge_mm=1.2))
+    with np.load(DATA / "bunny_remeshed.npz") as z:
+        mesh = mesh_from_arrays(z["positions_mm"], z["faces"], source="bunny.ply remeshed to 1.2 mm (stored)")
     basis = make_basis("box", choose_r_max(STACK, 0.999, mesh.diameter_mm), 64)
     transport = precompute(mesh, LIGHTS, basis.edges_mm, eta=STACK.layers[0].eta, ctx=ctx)
     camera = Camera([15.0, 20.0, 90.0], [15.0, 14.0, 12.0], [0.0, 1.0, 0.0], 30.0)
