@@ -272,7 +272,9 @@ class ForwardModel:
                     slope = -np.gradient(np.log(np.maximum(Q[c, j:], 1e-300)), r[j:]) if r.size - j > 1 else np.zeros(1)
                 # a slope beyond 50 / (the beam's outer radius) only occurs where Q has fallen to nothing
                 s_cap = np.clip(np.nan_to_num(slope, nan=0.0, posinf=0.0), 0.0, 50.0 / float(self._beam_r[-1]))
-                factor = i0(np.outer(s_cap, self._beam_r)) @ self._beam_w[c]
+                # the factor follows the slope, which bends slowly: computed on 64 of the radii, interpolated
+                k = np.unique(np.linspace(0, s_cap.size - 1, min(64, s_cap.size)).astype(int))
+                factor = np.interp(r[j:], r[j:][k], i0(np.outer(s_cap[k], self._beam_r)) @ self._beam_w[c])
                 out[c, j:] = Q[c, j:] * factor
         return np.maximum(out, _FLOOR * np.max(out, axis=-1, keepdims=True))
 

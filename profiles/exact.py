@@ -539,11 +539,17 @@ def single(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.
     a = sigma_s / sigma_t
     amp = w * a * float(normal_transmittance(eta)) * _fresnel_t(mu_i, eta) * _hg(-mu_i, g) / (2.0 * eta * eta * mu_i * tan_i)
     rho = sigma_t * r
-    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-        inside = r[None, :] <= depth_mm * tan_i[:, None]
-        out = (amp[:, None] * np.exp(-rho[None, :] * ((1.0 + 1.0 / mu_i) / tan_i)[:, None]) * inside).sum(axis=0)
-        out = out * sigma_t**2 / rho
-    return np.where(r > 0, out, 0.0)
+    rate = (1.0 + 1.0 / mu_i) / tan_i  # optical decay per unit rho of each node
+    # beyond rho * min(rate) = 750 every node's exponential underflows to 0: those radii are not computed
+    live = np.nonzero((r > 0) & (rho * float(rate.min()) < 750.0))[0]
+    out = np.zeros(r.size)
+    if live.size:
+        rl = r[live]
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            inside = rl[None, :] <= depth_mm * tan_i[:, None]
+            part = (amp[:, None] * np.exp(-rho[live][None, :] * rate[:, None]) * inside).sum(axis=0)
+            out[live] = part * sigma_t**2 / rho[live]
+    return out
 
 
 def peak(sigma_a: float, sigma_s_prime: float, eta: float, g: float, view_deg: float,
