@@ -63,6 +63,15 @@ __all__ = [
 TAIL_BEAM_RADII, TAIL_SWITCH = 20.0, 1e-3
 
 
+def _beam_edges(r: np.ndarray) -> np.ndarray:
+    """Edges of the annuli a binned beam is constant on: halfway between its radii, the first at 0."""
+    edges = np.empty(r.size + 1)
+    edges[0] = 0.0
+    edges[1:-1] = 0.5 * (r[1:] + r[:-1])
+    edges[-1] = r[-1] + (r[-1] - edges[-2]) if r.size > 1 else 2.0 * r[0]
+    return edges
+
+
 def beam_hat(beam_r_mm, beam, k) -> np.ndarray:
     """Hankel transform B^(k) of a binned beam profile, normalised to B^(0) = 1, (3, nk).
 
@@ -78,10 +87,7 @@ def beam_hat(beam_r_mm, beam, k) -> np.ndarray:
         raise ValueError("the beam profile holds NaN or infinite values")
     if r.size > 1 and np.any(np.diff(r) <= 0):
         raise ValueError("beam_r_mm must be increasing")
-    edges = np.empty(r.size + 1)
-    edges[0] = 0.0
-    edges[1:-1] = 0.5 * (r[1:] + r[:-1])
-    edges[-1] = r[-1] + (r[-1] - edges[-2]) if r.size > 1 else 2.0 * r[0]
+    edges = _beam_edges(r)
     k = np.asarray(k, dtype=float)
     kr = np.outer(edges, k)
     k_safe = np.where(k > 0, k, 1.0)[None, :]
@@ -180,8 +186,7 @@ class ForwardModel:
         if beam is not None:
             # the beam's power on each of its annuli (edges halfway between its radii, as beam_hat), per channel
             br = np.asarray(beam_r_mm, dtype=float)
-            edges = np.concatenate([[0.0], 0.5 * (br[1:] + br[:-1]), [2 * br[-1] - (0.5 * (br[-1] + br[-2]) if br.size > 1 else 0.0)]])
-            w = np.asarray(beam, dtype=float) * np.pi * np.diff(edges**2)[None, :]
+            w = np.asarray(beam, dtype=float) * np.pi * np.diff(_beam_edges(br) ** 2)[None, :]
             self._beam_r, self._beam_w = br, w / w.sum(axis=1, keepdims=True)
             self.beam_rms_mm = float(np.sqrt(np.max(self._beam_w @ br**2)))
         # cumulative energy int_0^r Q r' dr' by the trapezoid rule in ln r (Q r^2 d ln r),

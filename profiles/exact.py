@@ -409,12 +409,13 @@ def _node_log_profile(tab: HalfspaceTable, gi: int, ei: int, a_g, key, q: np.nda
     """(ln x centres, ln f per unit reduced area (C, X), low-end log slopes (C,)) at one node, for C albedos."""
     mass = np.atleast_2d(tab.bin_mass(gi, ei, a_g, q, key))
     t, y = _bins_to_points(mass, tab.x_edges, tab.dln_x)
-    slope = np.zeros(y.shape[0])
-    for c in range(y.shape[0]):
-        fin = np.nonzero(np.isfinite(y[c, : _LOW_FIT + 2]))[0][:_LOW_FIT]
-        if fin.size >= 2:
-            slope[c] = (y[c, fin[-1]] - y[c, fin[0]]) / (t[fin[-1]] - t[fin[0]])
-    return t, y, slope
+    return t, y, np.array([_low_slope(t, row) for row in y])
+
+
+def _low_slope(t: np.ndarray, y: np.ndarray) -> float:
+    """Log-log slope of a profile's lowest bins: the first _LOW_FIT finite of its first _LOW_FIT + 2 (0 if < 2)."""
+    fin = np.nonzero(np.isfinite(y[: _LOW_FIT + 2]))[0][:_LOW_FIT]
+    return float((y[fin[-1]] - y[fin[0]]) / (t[fin[-1]] - t[fin[0]])) if fin.size >= 2 else 0.0
 
 
 def _reduced_albedo_to_node(ap: float, g: float) -> tuple[float, float]:

@@ -68,9 +68,10 @@ import numba
 import numpy as np
 
 from .layer import LayerStack, as_stack
-from .montecarlo import _fresnel, default_r_max, hg_scatter
+from .montecarlo import _face_distance, _meet_face, _refract, default_r_max, hg_scatter
 
-__all__ = ["Histories", "simulate_histories", "profiles", "DEFAULT_PACKETS", "MIN_ESS", "PER_DECADE"]
+__all__ = ["Histories", "simulate_histories", "profiles", "totals", "events_estimate", "CACHE", "DEFAULT_PACKETS",
+           "MIN_ESS", "PER_DECADE"]
 
 #: packets per channel and simulation (the noise of a profile bin falls as 1/sqrt of it)
 DEFAULT_PACKETS = 300_000
@@ -123,32 +124,14 @@ def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_th
                 tau = -math.log(1.0 - rng.random())
             mt = mu_t[layer]
             s = tau / mt
-            if uz > 0.0:
-                db = (z_bot[layer] - z) / uz
-            elif uz < 0.0:
-                db = (z_top[layer] - z) / uz
-            else:
-                db = math.inf
+            db = _face_distance(z, uz, z_top[layer], z_bot[layer])
             if s >= db:
                 x += ux * db
                 y += uy * db
                 path[layer] += db
                 tau = max(tau - db * mt, 0.0)
-                if uz > 0.0:
-                    z = z_bot[layer]
-                    nxt = layer + 1
-                else:
-                    z = z_top[layer]
-                    nxt = layer - 1
-                n_i = n_index[layer + 1]
-                n_t = n_index[nxt + 1]
-                cos_i = abs(uz)
-                if n_i == n_t:
-                    refl = 0.0
-                    cos_t = cos_i
-                else:
-                    refl, cos_t = _fresnel(n_i, n_t, cos_i)
-                if refl > 0.0 and rng.random() < refl:
+                z, nxt, reflected, cos_t, n_i, n_t = _meet_face(rng, layer, uz, z_top, z_bot, n_index)
+                if reflected:
                     uz = -uz
                     met = True
                     continue
@@ -165,11 +148,7 @@ def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_th
                         k += 1
                     break
                 met = True
-                if n_i != n_t:
-                    ratio = n_i / n_t
-                    ux *= ratio
-                    uy *= ratio
-                    uz = cos_t if uz > 0.0 else -cos_t
+                ux, uy, uz = _refract(ux, uy, uz, n_i, n_t, cos_t)
                 layer = nxt
                 continue
             x += ux * s
@@ -423,9 +402,9 @@ def _smoothed_factor(top: np.ndarray, q: np.ndarray, count: np.ndarray) -> np.nd
     The polynomial radiance's value at one cosine amplifies the moments' noise
     (most at mu = 1, where a 1% error of the moments is ~10% of L), so each
     bin's factor (projected / flux) is smoothed: the value at the bin of a
-    straight line in log r fitted, with the effective counts as weights, to the
+    polynomial of degree FACTOR_ORDER in log r fitted, with the effective counts as weights, to the
     bins' own factors over the narrowest symmetric window that holds
-    FACTOR_COUNT effective exits.  A line, not a mean: near the beam the factor
+    FACTOR_COUNT effective exits.  A polynomial, not a mean: near the beam the factor
     towards the normal climbs steeply as r falls (the low orders leave close to
     the normal there), and a window mean would flatten that climb (by 20-50% at
     0.03 mfp with 2e4 exits, measured on a half-space); the flux is left as
@@ -502,15 +481,14 @@ def _smooth(mass: np.ndarray, count: np.ndarray, edges: np.ndarray) -> np.ndarra
 
 def _bins_to_values(mass: np.ndarray, edges: np.ndarray, r: np.ndarray, count: np.ndarray | None = None) -> np.ndarray:
     """Density per unit area (mm^-2) at radii r from the masses of the radial bins (B,), smoothed by their counts."""
-    from .exact import _bins_to_points, _interp_log
+    from .exact import _bins_to_points, _interp_log, _low_slope
 
     dln = math.log(edges[2] / edges[1])
     if count is not None:
         mass = _smooth(mass, count, edges)
     t, y = _bins_to_points(mass[None, :], edges, dln)
     y = y[0]
-    fin = np.nonzero(np.isfinite(y[:6]))[0][:4]
-    slope = (y[fin[-1]] - y[fin[0]]) / (t[fin[-1]] - t[fin[0]]) if fin.size >= 2 else 0.0
+    slope = _low_slope(t, y)
     lr = np.log(np.maximum(r, 1e-3 * edges[1]))
     out = np.exp(_interp_log(t, y, lr, float(np.clip(slope, -1.5, 0.0))))
     return np.where(np.isfinite(out), out, 0.0)
@@ -523,7 +501,8 @@ def profiles(stack: LayerStack, r_mm: np.ndarray, *, what: str, view_deg: float 
     ``what``: "R" (flux per unit entering power), "T" (the bottom face's, same
     units) or "Q" (pi L / P_incident towards a camera at ``view_deg``, or
     averaged over the cone [0, cone_deg]).  Single scattering of the top layer
-    straight out of the top face is *not* included (see :func:`single_top`).
+    straight out of the top face is *not* included (:mod:`layerlux.profiles.model` adds the closed forms
+    of :mod:`layerlux.profiles.exact` with ``depth_mm`` the top layer's thickness).
     """
     from .exact import _q_vector
 

@@ -297,11 +297,16 @@ def _served_by(eff, model: str) -> list[list[str]]:
     return [[name] * 3 for _ in eff]
 
 
+def _effective_stack(eff, name: str | None = None) -> LayerStack:
+    """The stack of the effective layers (:func:`effective_layers`): what the light can see."""
+    return LayerStack([layer for layer, _, _ in eff], name=name)
+
+
 def _mc_refusal(eff, model: str) -> str | None:
     """Why the layered Monte Carlo cannot serve the effective stack, or None when it can."""
     from . import layered_mc
 
-    stack = LayerStack([layer for layer, _, _ in eff])
+    stack = _effective_stack(eff)
     bottom = stack.layers[-1]
     if bottom.semi_infinite and np.any(bottom.sigma_a <= 0):
         return "a semi-infinite bottom layer without absorption has no finite Monte Carlo"
@@ -323,7 +328,7 @@ def _exact_layer(stack: LayerStack, model: str, tolerance: float):
         layer, eta_top, _ = eff[0]
         return "tables", layer, eta_top
     if used == "exact (Monte Carlo)":
-        return "mc", LayerStack([layer for layer, _, _ in eff], name=as_stack(stack).name)
+        return "mc", _effective_stack(eff, as_stack(stack).name)
     if model == "exact":
         warnings.warn(f"{as_stack(stack).label}: model='exact' falls back to {used}", ProfileValidityWarning,
                       stacklevel=3)  # fmt: skip

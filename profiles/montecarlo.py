@@ -219,6 +219,50 @@ def hg_scatter(ux, uy, uz, g, xi, psi):
 
 
 @numba.njit(cache=True)
+def _face_distance(z, uz, z_top, z_bot):
+    """Path length along the direction (cosine uz with +z) to the current layer's face ahead."""
+    if uz > 0.0:
+        return (z_bot - z) / uz
+    if uz < 0.0:
+        return (z_top - z) / uz
+    return math.inf
+
+
+@numba.njit(cache=True)
+def _meet_face(rng, layer, uz, z_top, z_bot, n_index):
+    """A packet reaching its layer's face ahead: (z of the face, the layer beyond, reflected?, cos_t, n_i, n_t).
+
+    The all-or-none Fresnel choice (one random number where the indices
+    differ and the reflectance is positive); ``n_index`` as in the kernels.
+    """
+    if uz > 0.0:
+        z = z_bot[layer]
+        nxt = layer + 1
+    else:
+        z = z_top[layer]
+        nxt = layer - 1
+    n_i = n_index[layer + 1]
+    n_t = n_index[nxt + 1]
+    cos_i = abs(uz)
+    if n_i == n_t:
+        refl = 0.0
+        cos_t = cos_i
+    else:
+        refl, cos_t = _fresnel(n_i, n_t, cos_i)
+    reflected = refl > 0.0 and rng.random() < refl
+    return z, nxt, reflected, cos_t, n_i, n_t
+
+
+@numba.njit(cache=True)
+def _refract(ux, uy, uz, n_i, n_t, cos_t):
+    """The direction after transmission from index n_i into n_t (unchanged where they are equal)."""
+    if n_i == n_t:
+        return ux, uy, uz
+    ratio = n_i / n_t
+    return ux * ratio, uy * ratio, (cos_t if uz > 0.0 else -cos_t)
+
+
+@numba.njit(cache=True)
 def _transport_batch(
     rng,
     n_photons,
@@ -272,32 +316,14 @@ def _transport_batch(
                 tau = -math.log(1.0 - rng.random())  # 1 - xi in (0, 1]: no log(0)
             mt = mu_t[layer]
             s = tau / mt
-            if uz > 0.0:
-                db = (z_bot[layer] - z) / uz
-            elif uz < 0.0:
-                db = (z_top[layer] - z) / uz
-            else:
-                db = math.inf
+            db = _face_distance(z, uz, z_top[layer], z_bot[layer])
             if s >= db:
                 # -- the free path ends on an interface ------------------------------
                 x += ux * db
                 y += uy * db
                 tau = max(tau - db * mt, 0.0)
-                if uz > 0.0:
-                    z = z_bot[layer]
-                    nxt = layer + 1
-                else:
-                    z = z_top[layer]
-                    nxt = layer - 1
-                n_i = n_index[layer + 1]
-                n_t = n_index[nxt + 1]
-                cos_i = abs(uz)
-                if n_i == n_t:
-                    refl = 0.0
-                    cos_t = cos_i
-                else:
-                    refl, cos_t = _fresnel(n_i, n_t, cos_i)
-                if refl > 0.0 and rng.random() < refl:
+                z, nxt, reflected, cos_t, n_i, n_t = _meet_face(rng, layer, uz, z_top, z_bot, n_index)
+                if reflected:
                     uz = -uz  # all-or-none: the whole packet is reflected
                     continue
                 if nxt < 0 or nxt >= n_layers:
@@ -321,11 +347,7 @@ def _transport_batch(
                         bins[side, ir, ia] += w
                         bins_sq[side, ir, ia] += w * w
                     break
-                if n_i != n_t:  # refraction into the next layer
-                    ratio = n_i / n_t
-                    ux *= ratio
-                    uy *= ratio
-                    uz = cos_t if uz > 0.0 else -cos_t
+                ux, uy, uz = _refract(ux, uy, uz, n_i, n_t, cos_t)  # into the next layer
                 layer = nxt
                 continue
             # -- an interaction inside the layer -------------------------------------
