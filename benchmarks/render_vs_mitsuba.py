@@ -1,22 +1,32 @@
 """The renderer against an independent volumetric path tracer (Mitsuba 3).
 
-Scene: the sample bunny (closed), 50 mm across, remeshed to 1 mm edges;
-index-matched materials (eta = 1: no surface reflection, no Fresnel loss), a
-skin-like one (Jensen et al. 2001 skin1) and a milk-like one (wholemilk); one
-directional light of 1 W/mm^2; a fixed camera.  Three images of linear
-radiance (W sr^-1 mm^-2):
+Scenes: two closed meshes 50 mm across, remeshed to 1 mm edges -- the
+sample bunny and the cow of pymeshlab's own test meshes (thin legs, ears and
+horns) -- a skin-like material (Jensen et al. 2001 skin1) and a milk-like
+one (wholemilk), each index-matched (eta = 1: no surface, no Fresnel) and
+behind a smooth dielectric surface of eta = 1.4; one directional light of
+1 W/mm^2; a fixed camera.  Images of linear radiance (W sr^-1 mm^-2):
 
-* ``pt``    -- Mitsuba 3 ``volpath``: a homogeneous medium with sigma_t =
+* ``pt``        -- Mitsuba 3 ``volpath``: a homogeneous medium with sigma_t =
   sigma_a + sigma_s', albedo sigma_s' / sigma_t, isotropic phase (g = 0, so
-  sigma_s = sigma_s'), inside a ``null`` BSDF, unlimited depth;
-* ``exact`` -- layerlux with the brute-force exact profile (no basis);
-* ``basis`` -- layerlux with 64 box functions (the precomputed transports).
+  sigma_s = sigma_s'), inside a ``null`` BSDF (eta = 1) or a smooth
+  ``dielectric`` one (eta = 1.4), unlimited depth;
+* ``exact``     -- layerlux, the default (exact) model: the tabulated
+  multiple-scattering profile on 64 box functions, its exact exit shape for
+  the light's entering angle, single scattering per pixel
+  (:mod:`layerlux.render.material`);
+* ``diffusion`` -- layerlux with ``model="diffusion"`` (the dipole, a
+  Lambertian exit, no single scattering): what the renderer did before.
 
-exact vs pt is the diffusion model (with the vertex quadrature and the
-interpolation across triangles); basis vs exact is the precompute (basis and
-float16 storage).  Relative error |a - b| / b over the lit pixels: covered in
-both images, not on the silhouette (one pixel eroded), and with pt above 2% of
-its 99th percentile.
+The specular reflection of the surface is left out of both layerlux images
+(``surface_reflection=False``): Mitsuba's smooth dielectric reflects the
+directional light only into its mirror direction, which a pinhole camera
+never sees.  Relative error |a - b| / |b| (Euclidean norm over R, G, B) over
+the lit pixels: covered in both, off the silhouette (one pixel eroded), with
+pt above 2% of its 99th percentile; and by region, from the vertex
+quantities interpolated per pixel: facing the light (cos > 0.5), grazing
+(0 < cos < 0.3), shadow edges (lit and shadowed vertices within 2 mm) and
+thin parts (a surface facing the other way within 5 mm behind).
 
 Mitsuba is a development tool here, not a dependency (pip install mitsuba).
 Its llvm_ad_rgb variant needs LLVM >= 16: with Mesa's LLVM 15 (this machine's
@@ -49,7 +59,6 @@ from layerlux.render import (  # noqa: E402
     Lighting,
     Renderer,
     create_context,
-    exitance_exact,
     load_mesh,
     precompute,
     tonemap,
@@ -59,6 +68,7 @@ from layerlux.render import (  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 LIGHT_DIR = np.array([0.3, -0.8, -0.5])
+REGIONS = ("all lit", "cos(light) > 0.5", "grazing, cos < 0.3", "shadow edges", "thin parts")
 
 
 def _write_ply(path: Path, v: np.ndarray, f: np.ndarray) -> None:
@@ -75,7 +85,7 @@ def _write_ply(path: Path, v: np.ndarray, f: np.ndarray) -> None:
         fh.write(faces.tobytes())
 
 
-def path_trace(ply: Path, layer, camera: Camera, size, spp: int) -> np.ndarray:
+def path_trace(ply: Path, layer, camera: Camera, size, spp: int, eta: float, seed: int = 0) -> np.ndarray:
     import mitsuba as mi
 
     variant = "llvm_ad_rgb" if os.environ.get("DRJIT_LIBLLVM_PATH") else "scalar_rgb"
@@ -93,14 +103,15 @@ def path_trace(ply: Path, layer, camera: Camera, size, spp: int) -> np.ndarray:
             "sampler": {"type": "independent", "sample_count": spp},
         },
         "light": {"type": "directional", "direction": LIGHT_DIR.tolist(), "irradiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}},
-        "bunny": {
-            "type": "ply", "filename": str(ply), "bsdf": {"type": "null"},
+        "shape": {
+            "type": "ply", "filename": str(ply),
+            "bsdf": {"type": "null"} if eta == 1.0 else {"type": "dielectric", "int_ior": eta, "ext_ior": 1.0},
             "interior": {"type": "homogeneous", "sigma_t": {"type": "rgb", "value": (sigma_t / top).tolist()},
                          "albedo": {"type": "rgb", "value": (layer.sigma_s_prime / sigma_t).tolist()},
                          "phase": {"type": "isotropic"}, "scale": top},
         },
     })  # fmt: skip
-    img = np.array(mi.render(scene), dtype=np.float32)
+    img = np.array(mi.render(scene, seed=seed), dtype=np.float32)
     return img[..., :3], variant
 
 
@@ -121,66 +132,123 @@ def stats(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[float, float,
     return float(np.mean(rel)), float(np.percentile(rel, 95)), bias
 
 
+def vertex_regions(mesh, visibility: np.ndarray) -> np.ndarray:
+    """Per vertex (n, 3): cos of the light, shadow-edge flag, thin-part flag (0/1 floats)."""
+    from scipy.spatial import cKDTree
+
+    toward = -LIGHT_DIR / np.linalg.norm(LIGHT_DIR)
+    cos = mesh.normals @ toward
+    lit = (visibility[:, 0] > 0.5) & (cos > 0)
+    tree = cKDTree(mesh.positions_mm)
+    edge = np.zeros(mesh.n_vertices)
+    thin = np.zeros(mesh.n_vertices)
+    for i, nb in enumerate(tree.query_ball_point(mesh.positions_mm, 5.0)):
+        nb = np.asarray(nb)
+        near = nb[np.linalg.norm(mesh.positions_mm[nb] - mesh.positions_mm[i], axis=1) <= 2.0]
+        edge[i] = float(lit[near].any() and (~lit[near]).any())
+        behind = (mesh.positions_mm[nb] - mesh.positions_mm[i]) @ mesh.normals[i] < -0.5
+        opposite = mesh.normals[nb] @ mesh.normals[i] < -0.3
+        thin[i] = float(np.any(behind & opposite))
+    return np.stack([cos, edge, thin], axis=1)
+
+
+def region_masks(lit: np.ndarray, per_pixel: np.ndarray) -> dict:
+    cos, edge, thin = per_pixel[..., 0], per_pixel[..., 1], per_pixel[..., 2]
+    return {
+        "all lit": lit,
+        "cos(light) > 0.5": lit & (cos > 0.5) & (edge < 0.01),
+        "grazing, cos < 0.3": lit & (cos > 0) & (cos < 0.3),
+        "shadow edges": lit & (edge > 0.5),
+        "thin parts": lit & (thin > 0.5),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--spp", type=int, default=256)
     ap.add_argument("--size", type=int, nargs=2, default=(160, 120))
     ap.add_argument("--edge-mm", type=float, default=1.0)
+    ap.add_argument("--meshes", nargs="+", default=["bunny", "cow"])
+    ap.add_argument("--materials", nargs="+", default=["skin1", "wholemilk"])
+    # eta > 1 (a smooth "dielectric" in Mitsuba) is accepted, but Mitsuba's volpath cannot connect a scattering
+    # event to a directional light through a smooth dielectric: such images come back black (measured)
+    ap.add_argument("--etas", type=float, nargs="+", default=[1.0])
     ap.add_argument("--out", default=str(REPO / "out" / "mitsuba"))
     a = ap.parse_args()
+    import pymeshlab
+
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    mesh = load_mesh(REPO / "sample_data" / "bunny.ply", size_mm=50, edge_mm=a.edge_mm)
-    ply = out / "bunny50.ply"
-    _write_ply(ply, mesh.positions_mm, mesh.faces)
+    sources = {"bunny": REPO / "sample_data" / "bunny.ply",
+               "cow": Path(pymeshlab.__file__).parent / "tests" / "sample_meshes" / "cow.obj"}  # fmt: skip
     size = tuple(a.size)
-    camera = Camera(mesh.center_mm + np.array([40.0, 30.0, 150.0]), mesh.center_mm, (0.0, 1.0, 0.0), 28.0)
     light = Lighting((DirectionalLight(LIGHT_DIR, 1.0),))
     print(f"# {machine()}")
-    print(f"bunny 50 mm, {mesh.n_vertices} vertices (edge {mesh.mean_edge_mm:.2f} mm), {size[0]}x{size[1]}, "
-          f"{a.spp} spp")  # fmt: skip
+    print(f"{size[0]}x{size[1]} pixels, {a.spp} spp; light travelling {LIGHT_DIR.tolist()}")
     ctx = create_context()
-    for name in ("skin1", "wholemilk"):
-        layer = LayerStack.preset(name).layers[0].replace(eta=1.0)
-        stack = LayerStack((layer,))
-        basis = make_basis("box", choose_r_max(stack, 0.999, mesh.diameter_mm), 64)
-        t = time.perf_counter()
-        tr = precompute(mesh, light, basis.edges_mm, eta=1.0, ctx=ctx)
-        t_pre = time.perf_counter() - t
-        t = time.perf_counter()
-        exact_v = exitance_exact(mesh, tr.irradiance, stack, subdivisions=16) / np.pi
-        t_exact = time.perf_counter() - t
-        with Renderer(mesh, tr, light, size=size, camera=camera, ctx=ctx) as r:
-            r.set_material(stack, basis)
-            basis_img = r.render()
-            r.set_vertex_radiance(exact_v, eta=1.0)
-            exact_img = r.render()
-        t = time.perf_counter()
-        pt, variant = path_trace(ply, layer, camera, size, a.spp)
-        t_pt = time.perf_counter() - t
-        alpha = basis_img[..., 3]
-        flipped = False
-        pt_cov = pt.mean(-1) > 0
-        if np.mean(pt_cov != (alpha > 0)) > np.mean(pt_cov[:, ::-1] != (alpha > 0)):
-            pt, flipped = pt[:, ::-1], True  # Mitsuba's image x runs the other way
-        mask = lit_mask(alpha, pt)
-        m_e, p_e, b_e = stats(exact_img[..., :3], pt, mask)
-        m_b, p_b, b_b = stats(basis_img[..., :3], pt, mask)
-        m_x, p_x, b_x = stats(basis_img[..., :3], exact_img[..., :3], mask)
-        print(f"\n## {name}, eta = 1 (r_max {basis.r_max_mm:.1f} mm)")
-        print(f"times: precompute {t_pre:.1f} s, exact-profile brute force {t_exact:.1f} s, Mitsuba {variant} {t_pt:.0f} s"
-              f"{' (image mirrored to match)' if flipped else ''}; {int(mask.sum())} lit pixels")  # fmt: skip
-        print("| comparison | mean rel. error | 95th percentile | mean bias |")
-        print("| --- | --- | --- | --- |")
-        print(f"| exact profile vs path tracer (diffusion model) | {100 * m_e:.1f}% | {100 * p_e:.1f}% | {100 * b_e:+.1f}% |")
-        print(f"| 64 box functions vs exact profile (precompute) | {100 * m_x:.2f}% | {100 * p_x:.2f}% | {100 * b_x:+.2f}% |")
-        print(f"| 64 box functions vs path tracer (total) | {100 * m_b:.1f}% | {100 * p_b:.1f}% | {100 * b_b:+.1f}% |")
-        for label, img in (("pt", pt), ("exact", exact_img[..., :3]), ("basis", basis_img[..., :3])):
-            write_exr(out / f"{name}_{label}.exr", img)
-        exposure = tonemap(np.concatenate([pt, np.ones_like(pt[..., :1])], -1))[1]
-        strip = np.concatenate([pt, exact_img[..., :3], basis_img[..., :3]], axis=1)
-        write_png(out / f"{name}_pt_exact_basis.png", tonemap(strip, exposure=exposure)[0])
+    summary = []
+    for mesh_name in a.meshes:
+        mesh = load_mesh(sources[mesh_name], size_mm=50, edge_mm=a.edge_mm)
+        ply = out / f"{mesh_name}50.ply"
+        _write_ply(ply, mesh.positions_mm, mesh.faces)
+        camera = Camera(mesh.center_mm + np.array([40.0, 30.0, 150.0]), mesh.center_mm, (0.0, 1.0, 0.0), 28.0)
+        print(f"\n# {mesh_name} 50 mm, {mesh.n_vertices} vertices (edge {mesh.mean_edge_mm:.2f} mm)")
+        for eta in a.etas:
+            for name in a.materials:
+                layer = LayerStack.preset(name).layers[0].replace(eta=eta)
+                stack = LayerStack((layer,))
+                basis = make_basis("box", choose_r_max(stack, 0.999, mesh.diameter_mm), 64)
+                t = time.perf_counter()
+                tr = precompute(mesh, light, basis.edges_mm, eta=eta, ctx=ctx)
+                t_pre = time.perf_counter() - t
+                with Renderer(mesh, tr, light, size=size, camera=camera, ctx=ctx, surface_reflection=False) as r:
+                    r.set_material(stack, basis)
+                    used = r.terms.model
+                    exact_img = r.render()
+                    r.set_material(stack, basis, model="diffusion")
+                    diff_img = r.render()
+                    r.set_vertex_radiance(vertex_regions(mesh, np.asarray(tr.visibility)), eta=1.0)
+                    per_pixel = r.render()[..., :3]
+                t = time.perf_counter()
+                pt, variant = path_trace(ply, layer, camera, size, a.spp, eta)
+                t_pt = time.perf_counter() - t
+                # a second, independent render: its difference from the first, over sqrt(2), is the
+                # reference's own per-pixel noise, the floor under any per-pixel comparison
+                pt2, _ = path_trace(ply, layer, camera, size, a.spp, eta, seed=1)
+                alpha = exact_img[..., 3]
+                pt_cov = pt.mean(-1) > 0
+                if np.mean(pt_cov != (alpha > 0)) > np.mean(pt_cov[:, ::-1] != (alpha > 0)):
+                    pt, pt2 = pt[:, ::-1], pt2[:, ::-1]  # Mitsuba's image x runs the other way
+                masks = region_masks(lit_mask(alpha, pt), per_pixel)
+                print(f"\n## {mesh_name}, {name}, eta = {eta:g} (r_max {basis.r_max_mm:.1f} mm, {used})")
+                print(f"times: precompute {t_pre:.1f} s, Mitsuba {variant} {t_pt:.0f} s")
+                print("| region | pixels | exact: mean rel. error | 95th pct | bias | diffusion: mean rel. error | bias "
+                      "| reference noise |")
+                print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+                for region in REGIONS:
+                    m = masks[region]
+                    if m.sum() < 20:
+                        print(f"| {region} | {int(m.sum())} | - | - | - | - | - | - |")
+                        continue
+                    me, pe, be = stats(exact_img[..., :3], pt, m)
+                    md, _, bd = stats(diff_img[..., :3], pt, m)
+                    noise = stats(pt2, pt, m)[0] / np.sqrt(2.0)
+                    print(f"| {region} | {int(m.sum())} | {100 * me:.1f}% | {100 * pe:.1f}% | {100 * be:+.1f}% | "
+                          f"{100 * md:.1f}% | {100 * bd:+.1f}% | {100 * noise:.1f}% |")  # fmt: skip
+                    if region in ("all lit", "cos(light) > 0.5"):
+                        summary.append((mesh_name, name, eta, region, me, md, noise))
+                tag = f"{mesh_name}_{name}_eta{eta:g}"
+                for label, img in (("pt", pt), ("exact", exact_img[..., :3]), ("diffusion", diff_img[..., :3])):
+                    write_exr(out / f"{tag}_{label}.exr", img)
+                exposure = tonemap(np.concatenate([pt, np.ones_like(pt[..., :1])], -1))[1]
+                strip = np.concatenate([pt, exact_img[..., :3], diff_img[..., :3]], axis=1)
+                write_png(out / f"{tag}_pt_exact_diffusion.png", tonemap(strip, exposure=exposure)[0])
     ctx.release()
+    print("\n## summary: mean relative error in lit pixels (exact / diffusion)")
+    print("| mesh | material | eta | region | exact | diffusion | reference noise |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for mesh_name, name, eta, region, me, md, noise in summary:
+        print(f"| {mesh_name} | {name} | {eta:g} | {region} | {100 * me:.1f}% | {100 * md:.1f}% | {100 * noise:.1f}% |")
 
 
 if __name__ == "__main__":

@@ -174,26 +174,11 @@ class HalfspaceTable:
 
         ``a``: an albedo, or an array of C of them.
         """
-        n, wd, single, n_single = self._count_quadrature(gi)
-        a = np.asarray(a, float)
-        with np.errstate(divide="ignore"):
-            c = -np.log(np.maximum(a, 0.0))[..., None, None]  # inf for a = 0: every weight 0
-        with np.errstate(invalid="ignore", over="ignore"):
-            out = (wd * np.exp(-c * n)).sum(axis=-1)
-            out[..., single] = np.exp(-c[..., 0] * n_single)
-        return np.nan_to_num(out, nan=0.0)
+        return _weights_of(self._count_quadrature(gi), a)
 
     @lru_cache(maxsize=16)
     def _count_quadrature(self, gi: int):
-        """(n (NB, 4), normalised weights x n^-3/2 (NB, 4), one-n bins (NB,) bool, their n): the 4-point rule per bin."""
-        e = self.n_edges[gi].astype(float)
-        lo, hi = e[:-1] - 0.5, e[1:] - 0.5
-        x, w = _GL4
-        n = 0.5 * (lo + hi)[:, None] + 0.5 * (hi - lo)[:, None] * x[None, :]
-        wd = w * n**-1.5
-        wd = wd / wd.sum(axis=-1, keepdims=True)
-        single = e[1:] - e[:-1] == 1  # bins of one n: exact
-        return n, wd, single, e[:-1][single]
+        return _count_quadrature(self.n_edges[gi])
 
     @lru_cache(maxsize=256)
     def _projected(self, gi: int, ei: int, key) -> np.ndarray:
@@ -259,6 +244,34 @@ class HalfspaceTable:
 
 _x4, _w4 = np.polynomial.legendre.leggauss(4)
 _GL4 = (_x4, _w4)
+
+
+def _count_quadrature(edges: np.ndarray):
+    """(n (NB, 4), normalised weights x n^-3/2 (NB, 4), one-n bins (NB,) bool, their n): the 4-point rule per bin."""
+    e = np.asarray(edges, float)
+    lo, hi = e[:-1] - 0.5, e[1:] - 0.5
+    x, w = _GL4
+    n = 0.5 * (lo + hi)[:, None] + 0.5 * (hi - lo)[:, None] * x[None, :]
+    wd = w * n**-1.5
+    wd = wd / wd.sum(axis=-1, keepdims=True)
+    single = e[1:] - e[:-1] == 1  # bins of one n: exact
+    return n, wd, single, e[:-1][single]
+
+
+def _weights_of(quad, a) -> np.ndarray:
+    n, wd, single, n_single = quad
+    a = np.asarray(a, float)
+    with np.errstate(divide="ignore"):
+        c = -np.log(np.maximum(a, 0.0))[..., None, None]  # inf for a = 0: every weight 0
+    with np.errstate(invalid="ignore", over="ignore"):
+        out = (wd * np.exp(-c * n)).sum(axis=-1)
+        out[..., single] = np.exp(-c[..., 0] * n_single)
+    return np.nan_to_num(out, nan=0.0)
+
+
+def count_weights(edges: np.ndarray, a) -> np.ndarray:
+    """Mean of a^n over each count bin with edges ``edges`` (a return density n^-3/2), (NB,) or (C, NB)."""
+    return _weights_of(_count_quadrature(edges), a)
 
 
 def _table_path():

@@ -138,8 +138,11 @@ class TableGrid:
 
 @numba.njit(cache=True)
 def _walks(rng, n_packets, g, etas, n_max, nbin_of, ln_x_lo, dln_x, n_log, one_minus_g, n_mom,
-           H, rho2, single, truncated, counters):  # fmt: skip
-    """Follow n_packets conservative walks and add to the tallies (see the module notes)."""
+           H, rho2, single, truncated, counters, mu_in):  # fmt: skip
+    """Follow n_packets conservative walks and add to the tallies (see the module notes).
+
+    ``mu_in``: the cosine of the entering (refracted) direction from the inward normal.
+    """
     ne = etas.shape[0]
     W = np.empty(ne)
     nx = n_log + 2
@@ -147,9 +150,9 @@ def _walks(rng, n_packets, g, etas, n_max, nbin_of, ln_x_lo, dln_x, n_log, one_m
         x = 0.0
         y = 0.0
         z = 0.0
-        ux = 0.0
+        ux = math.sqrt(max(1.0 - mu_in * mu_in, 0.0))
         uy = 0.0
-        uz = 1.0
+        uz = mu_in
         for k in range(ne):
             W[k] = 1.0
         n = 0
@@ -248,8 +251,14 @@ class HalfspaceRun:
 
 
 def simulate_halfspace(g: float, etas, n_packets: int, *, grid: TableGrid = TableGrid(), seed: int = 0,
-                       groups: int = 8, progress: Callable[[float], object] | None = None) -> HalfspaceRun:  # fmt: skip
+                       groups: int = 8, progress: Callable[[float], object] | None = None,
+                       mu_in: float = 1.0) -> HalfspaceRun:  # fmt: skip
     """Run the conservative half-space walks for one g and every index in ``etas``.
+
+    ``mu_in`` (0, 1]: the entering beam's cosine inside the medium (1: normal
+    incidence, the table of :mod:`layerlux.profiles.exact`; less: the oblique
+    beams of :mod:`layerlux.profiles.incidence`, whose radial tallies are then
+    not radially symmetric and are only ever summed).
 
     ``groups`` independent groups of batches are kept apart for the m = 0
     tally, so that the noise of anything derived from it can be estimated
@@ -261,6 +270,8 @@ def simulate_halfspace(g: float, etas, n_packets: int, *, grid: TableGrid = Tabl
         raise ValueError(f"etas must be a 1-D list of indices >= 1, got {etas!r}")
     if not (0.0 <= g < 1.0):
         raise ValueError(f"g must be in [0, 1), got {g!r}")
+    if not (0.0 < mu_in <= 1.0):
+        raise ValueError(f"mu_in must be a cosine in (0, 1], got {mu_in!r}")
     n_max = grid.n_max(g)
     edges = count_bins(n_max)
     nbin_of = np.zeros(n_max + 1, dtype=np.int64)
@@ -280,10 +291,11 @@ def simulate_halfspace(g: float, etas, n_packets: int, *, grid: TableGrid = Tabl
     Hb = np.zeros(shape)
     for b in range(n_batches):
         n_b = min(_BATCH, n_packets - b * _BATCH)
-        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(round(1000 * g)), b)))
+        key = (int(round(1000 * g)), b) if mu_in == 1.0 else (int(round(1000 * g)), b, int(round(1e6 * mu_in)))
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
         Hb[...] = 0.0
         _walks(rng, n_b, float(g), etas, n_max, nbin_of, math.log(grid.x_lo), grid.dln_x, grid.n_log,
-               1.0 - g, grid.n_moments, Hb, rho2, single, trunc, counters)  # fmt: skip
+               1.0 - g, grid.n_moments, Hb, rho2, single, trunc, counters, float(mu_in))  # fmt: skip
         H += Hb
         Hg[b % groups] += Hb[..., 0]
         if progress is not None:

@@ -533,6 +533,18 @@ def totals(stack: LayerStack, *, n_photons: int = DEFAULT_PACKETS, seed: int = 0
     return R, T, E
 
 
+def exit_moments(stack: LayerStack, *, n_photons: int = DEFAULT_PACKETS, seed: int = 0, progress=None) -> np.ndarray:
+    """Angular moments mu_o^m (in air) of the top face's exits, summed over the surface, per unit entering power, (3, M).
+
+    Simple singles (the top layer's single scattering straight out) are not in
+    it, as in :func:`profiles`; m = 0 is the total of :func:`totals`.
+    """
+    out = []
+    for h, top, _, _, _, _ in _channel_tallies(as_stack(stack), n_photons, seed, progress):
+        out.append(top.sum(axis=0) / h.w_launch)
+    return np.array(out)
+
+
 #: estimated scattering events per channel above which "auto" does not run the Monte Carlo (about 13 s on one
 #: core at the measured 7.5e6 events/s), and above which even "exact" does not (about 4 minutes)
 AUTO_EVENTS, EXACT_EVENTS = 1e8, 2e9

@@ -349,6 +349,41 @@ class VertexIrradiance:
     eta: float
 
 
+def incidence_cosines(mesh: Mesh, lighting: Lighting, visibility, irradiance, eta: float) -> np.ndarray:
+    """The irradiance-weighted cosine (in air) of the light entering at each vertex, (n,) float32.
+
+    The weights are each light's entering irradiance (its power, cosine,
+    entry Fresnel term for ``eta`` and shadow-map ``visibility``), summed over
+    the channels.  What the environment map adds (``irradiance`` less the
+    lights' part) counts at 2/3, the cosine-weighted mean cosine of diffuse
+    light.  A vertex no light reaches gets 1 (its light comes from its lit
+    neighbours: the normal-incidence exit is the neutral choice there).
+    """
+    n = mesh.n_vertices
+    wsum = np.zeros(n)
+    csum = np.zeros(n)
+    vis = np.asarray(visibility, float)
+    for i, light in enumerate(lighting.lights):
+        if isinstance(light, DirectionalLight):
+            cos = mesh.normals @ (-light.direction)
+            power = np.full(n, float(np.sum(light.irradiance)))
+        else:
+            rel = light.position_mm - mesh.positions_mm
+            d2 = np.einsum("ij,ij->i", rel, rel)
+            cos = np.einsum("ij,ij->i", mesh.normals, rel) / np.sqrt(np.maximum(d2, 1e-300))
+            power = float(np.sum(light.intensity)) / np.maximum(d2, 1e-300)
+        c = np.clip(cos, 0.0, 1.0)
+        w = power * vis[:, i] * c * fresnel_transmittance(c, eta) * (cos > 0)
+        wsum += w
+        csum += w * c
+    env = np.maximum(np.asarray(irradiance, float).sum(axis=1) - wsum, 0.0) if lighting.environment is not None else 0.0
+    wsum = wsum + env
+    csum = csum + env * (2.0 / 3.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mu = np.where(wsum > 0, csum / np.where(wsum > 0, wsum, 1.0), 1.0)
+    return np.clip(mu, 0.0, 1.0).astype(np.float32)
+
+
 # -- shadow maps ------------------------------------------------------------------------
 _SHADOW_VS = """
 #version 430

@@ -63,7 +63,8 @@ import numpy as np
 from layerlux.profiles.fresnel import diffuse_reflectance_exact
 
 from . import _gl
-from .lighting import DirectionalLight, EnvironmentMap, Lighting
+from .lighting import DirectionalLight, EnvironmentMap, Lighting, incidence_cosines
+from .material import MaterialTerms, material_terms
 from .mesh import Mesh
 from .transport import Transport
 
@@ -243,33 +244,86 @@ uniform vec3 light_power[N_LIGHTS]; // W/mm^2, or W/sr
 uniform int has_env;
 uniform sampler2D env;
 uniform float env_lod;
+// the material's exact terms (render/material.py); exact_exit 0: the diffusion model's exit
+uniform int exact_exit;
+uniform sampler2D exit_table;      // K: x = exit cosine in air (0..1), y = entering cosine inside (mu_lo..1)
+uniform float exit_mu_lo;          // the table's lowest entering cosine
+uniform vec3 ss_albedo;            // single-scattering albedo of the top layer (0: no single-scattering term)
+uniform float ss_g;
+uniform vec3 ss_depth;             // optical depth of the top layer (a large number: a half-space)
+uniform int surface_reflection;    // 0: leave out the top layer's specular reflection (lights and environment)
 {fresnel}
+vec3 expm1v(vec3 x) {{
+    // e^x - 1 without the cancellation of small x (x <= 0 here); exp(-huge) = 0 gives -1
+    return mix(exp(x) - 1.0, x + 0.5 * x * x + x * x * x / 6.0, vec3(lessThan(abs(x), vec3(1e-3))));
+}}
+float hg_phase(float c, float g) {{
+    float d = 1.0 + g * g - 2.0 * g * c;
+    return (1.0 - g * g) / (4.0 * PI * d * sqrt(d));
+}}
+float inside_cosine(float cos_air, float eta) {{
+    float s2 = (1.0 - cos_air * cos_air) / (eta * eta);
+    return sqrt(max(1.0 - s2, 1e-8));
+}}
 float ggx_lambda(float cos_t, float a2) {{
     float c2 = max(cos_t * cos_t, 1e-8);
     return 0.5 * (-1.0 + sqrt(1.0 + a2 * (1.0 - c2) / c2));
 }}
+// light l at pos: its irradiance across its direction (W/mm^2) and the direction towards it
+vec3 light_at(int l, vec3 pos, out vec3 wi) {{
+    if (light_kind[l] == 0) {{
+        wi = -light_vec[l];
+        return light_power[l];
+    }}
+    vec3 d = light_vec[l] - pos;
+    float d2 = max(dot(d, d), 1e-12);
+    wi = d * inversesqrt(d2);
+    return light_power[l] / d2;
+}}
 vec2 env_uv(vec3 d) {{
     return vec2(atan(d.x, -d.z) / (2.0 * PI), acos(clamp(d.y, -1.0, 1.0)) / PI);
 }}
-vec3 shade(vec3 pos, vec3 n, vec3 diffuse, float vis[N_LIGHTS]) {{
+vec3 shade(vec3 pos, vec3 n, vec3 diffuse, float vis[N_LIGHTS], float mu_air) {{
     vec3 v = normalize(cam_pos - pos);
     // an interpolated normal can face slightly away at a silhouette
     float cos_o = max(dot(n, v), 1e-4);
-    vec3 L = (1.0 - fresnel_from_air(cos_o, eta)) * diffuse;
-    if (eta != 1.0) {{
+    float t_o = 1.0 - fresnel_from_air(cos_o, eta);
+    vec3 L;
+    if (exact_exit != 0) {{
+        // multiple scattering leaves with the exact shape K(mu_i, mu_o) (Fresnel and 1/eta^2 included)
+        float mu_i = inside_cosine(clamp(mu_air, 0.0, 1.0), eta);
+        vec2 res = vec2(textureSize(exit_table, 0));
+        float y = clamp((mu_i - exit_mu_lo) / (1.0 - exit_mu_lo), 0.0, 1.0);
+        vec2 uv = (vec2(cos_o, y) * (res - 1.0) + 0.5) / res;
+        L = diffuse * texture(exit_table, uv).rgb;
+        // single scattering of the top layer, per light (Hanrahan & Krueger 1993)
+        float mo = inside_cosine(cos_o, eta);
+        float so = sqrt(max(1.0 - mo * mo, 0.0));
+        vec3 ho = v - dot(v, n) * n;
+        float lho = length(ho);
+        for (int l = 0; l < n_lights; ++l) {{
+            vec3 wi;
+            vec3 E = light_at(l, pos, wi);
+            float cos_i = dot(n, wi);
+            if (cos_i <= 0.0 || vis[l] <= 0.0) continue;
+            float mi = inside_cosine(cos_i, eta);
+            float si = sqrt(max(1.0 - mi * mi, 0.0));
+            vec3 hi = -(wi - cos_i * n);          // the entering light's travel, along the surface
+            float lhi = length(hi);
+            float cphi = (lhi > 1e-6 && lho > 1e-6) ? dot(hi, ho) / (lhi * lho) : 0.0;
+            float ct = si * so * cphi - mi * mo;  // between the two directions of travel inside
+            vec3 depth = -expm1v(-ss_depth * (1.0 / mi + 1.0 / mo));
+            vec3 Et = E * (vis[l] * cos_i * (1.0 - fresnel_from_air(cos_i, eta)));
+            L += Et * ss_albedo * depth * (hg_phase(ct, ss_g) * t_o / (eta * eta * (mi + mo)));
+        }}
+    }} else {{
+        L = t_o * diffuse;
+    }}
+    if (eta != 1.0 && surface_reflection != 0) {{
         float a2 = alpha * alpha;
         for (int l = 0; l < n_lights; ++l) {{
             vec3 wi;
-            vec3 E;
-            if (light_kind[l] == 0) {{
-                wi = -light_vec[l];
-                E = light_power[l];
-            }} else {{
-                vec3 d = light_vec[l] - pos;
-                float d2 = max(dot(d, d), 1e-12);
-                wi = d * inversesqrt(d2);
-                E = light_power[l] / d2;
-            }}
+            vec3 E = light_at(l, pos, wi);
             float cos_i = dot(n, wi);
             if (cos_i <= 0.0) continue;
             vec3 h = normalize(wi + v);
@@ -298,6 +352,7 @@ _VS = """
 #define PI 3.14159265358979
 in vec3 in_pos;
 in vec3 in_normal;
+in float in_mu;               // irradiance-weighted entering cosine (in air) of the lights at this vertex
 uniform mat4 view_proj;
 #if DOT_IN_VS
 {diffuse}
@@ -312,6 +367,7 @@ out vec3 v_color;
 out vec3 v_pos;
 out vec3 v_normal;
 out vec3 v_diffuse;
+out float v_mu;
 out float v_vis[N_LIGHTS];
 #endif
 
@@ -325,9 +381,10 @@ void main() {{
     float vis_o[N_LIGHTS];
     for (int l = 0; l < N_LIGHTS; ++l) vis_o[l] = vis[o * N_LIGHTS + l];
 #if SHADE_IN_VS
-    v_color = shade(in_pos, normalize(in_normal), diffuse, vis_o);
+    v_color = shade(in_pos, normalize(in_normal), diffuse, vis_o, in_mu);
 #else
     v_diffuse = diffuse;
+    v_mu = in_mu;
     v_vis = vis_o;
     v_pos = in_pos;
     v_normal = in_normal;
@@ -348,6 +405,7 @@ in vec3 v_color;
 in vec3 v_pos;
 in vec3 v_normal;
 in vec3 v_diffuse;
+in float v_mu;
 in float v_vis[N_LIGHTS];
 {shade}
 #endif
@@ -357,7 +415,7 @@ void main() {{
 #if SHADE_IN_VS
     vec3 L = v_color;
 #else
-    vec3 L = shade(v_pos, normalize(v_normal), v_diffuse, v_vis);
+    vec3 L = shade(v_pos, normalize(v_normal), v_diffuse, v_vis, v_mu);
 #endif
 #if TONEMAP
     // the curve of tonemap(): clip(exposure L, 0, 1), then sRGB
@@ -409,6 +467,9 @@ class Renderer:
     precision : {"float16", "float32"}
         Storage of the transports on the GPU.
     dot_product : {"auto", "compute", "vertex", "cpu"}
+    surface_reflection : bool
+        False leaves out the top layer's specular reflection (of the lights and
+        the environment): the light that went through the material only.
     display : DisplayMesh, optional
         Draw this coarser triangulation of ``mesh`` (:func:`~layerlux.render.mesh.display_mesh`)
         instead of ``mesh`` itself: the dot product runs at its vertices only
@@ -433,6 +494,7 @@ class Renderer:
         precision: str = "float16",
         dot_product: str = "auto",
         display=None,
+        surface_reflection: bool = True,
         ctx=None,
     ):
         import moderngl
@@ -464,10 +526,12 @@ class Renderer:
         self.precision = precision
         self.dot_product = dot_product
         self.display = display
+        self.surface_reflection = bool(surface_reflection)
         self.camera = camera if camera is not None else Camera.auto(mesh, w / h)
         self.eta = 1.0
         self.roughness = 0.3
         self._values = None
+        self.terms: MaterialTerms | None = None
         self._direct = False
         self._dot_stale = True
         self._own_ctx = ctx is None
@@ -563,14 +627,14 @@ class Renderer:
             vis[:] = np.asarray(t.visibility)[rows]
         buffer(6, vis)
 
-        attrs = np.concatenate([drawn.positions_mm, drawn.normals], axis=1).astype(np.float32)
+        # the entering cosine of the lights at each vertex: the exact exit's incidence (render/material.py)
+        mu = incidence_cosines(mesh, self.lighting, t.visibility, t.irradiance, t.eta)[rows]
+        self.incidence = mu
+        attrs = np.concatenate([drawn.positions_mm, drawn.normals, mu[:, None]], axis=1).astype(np.float32)
         self.vbo = self._keep(ctx.buffer(attrs.tobytes()))
         self.ibo = self._keep(ctx.buffer(np.asarray(drawn.faces, dtype=np.uint32).tobytes()))
-        self.vao = self._keep(
-            ctx.vertex_array(
-                self.prog, [(self.vbo, "3f 3f", "in_pos", "in_normal")], index_buffer=self.ibo, index_element_size=4
-            )
-        )
+        self.vao = self._vertex_array(self.prog)
+        self._exit_tex = None
         w, h = self.size
         self.color = self._keep(ctx.texture((w, h), 4, dtype="f4"))
         self.depth = self._keep(ctx.depth_renderbuffer((w, h)))
@@ -582,6 +646,11 @@ class Renderer:
         if env is not None:
             self._set_environment(env, moderngl)
         self._set_light_uniforms(self.prog)
+
+    def _vertex_array(self, prog):
+        return self._keep(self.ctx.vertex_array(
+            prog, [(self.vbo, "3f 3f 1f", "in_pos", "in_normal", "in_mu")], index_buffer=self.ibo,
+            index_element_size=4))  # fmt: skip
 
     def _set_light_uniforms(self, prog) -> None:
         """The lights of the specular term and the environment's sampler, for a drawing program."""
@@ -619,21 +688,45 @@ class Renderer:
     def set_camera(self, camera: Camera) -> None:
         self.camera = camera
 
-    def set_material(self, stack, basis, *, roughness: float | None = None, r_mm=None) -> np.ndarray:
-        """Profile -> projection -> cell values -> upload, for a LayerStack.
+    def set_material(self, stack, basis, *, roughness: float | None = None, r_mm=None,
+                     model: str = "auto") -> np.ndarray:  # fmt: skip
+        """Profile -> projection -> cell values -> upload, for a LayerStack, with the terms of ``model``.
 
-        The basis must have the transports' partition.  Returns the cell values
-        (3, n_cells), mm^-2.
+        ``model`` ("auto", "exact", "diffusion"): :func:`~layerlux.render.material.material_terms`;
+        :attr:`terms` records what was used (``terms.model``).  The basis must
+        have the transports' partition.  Returns the cell values (3, n_cells), mm^-2.
         """
         if not np.array_equal(np.asarray(basis.edges_mm), self.transport.edges_mm):
             raise ValueError("the basis's edges_mm differ from the partition the transports were computed on")
-        values = cell_values_of(stack, basis, r_mm)
-        self.set_cell_values(values, eta=stack.layers[0].eta, roughness=roughness)
-        return values
+        terms = material_terms(stack, basis, model=model, r_mm=r_mm)
+        self.set_terms(terms, roughness=roughness)
+        return terms.values
 
     def set_cell_values(self, values, *, eta: float, roughness: float | None = None) -> None:
         """Upload a profile given on the cells, (3, n_cells) mm^-2, with the top
-        layer's index ``eta`` and the GGX roughness (default: unchanged, 0.3 at first)."""
+        layer's index ``eta`` and the GGX roughness (default: unchanged, 0.3 at
+        first), drawn with the diffusion model's exit (Fresnel times a
+        Lambertian) and no single scattering; :meth:`set_terms` draws the exact terms."""
+        self._upload_values(values, eta, roughness)
+        self.terms = MaterialTerms(np.asarray(values, float), float(eta), "diffusion (cell values given)")
+
+    def set_terms(self, terms: MaterialTerms, *, roughness: float | None = None) -> None:
+        """Upload a material's terms (:func:`~layerlux.render.material.material_terms`)."""
+        self._upload_values(terms.values, terms.eta, roughness)
+        if terms.exact:
+            K = np.asarray(terms.exit, np.float32)  # (3, U, O)
+            data = np.ascontiguousarray(np.transpose(K, (1, 2, 0)))  # rows: entering cosines, texels: exit cosines
+            shape = (K.shape[2], K.shape[1])
+            if self._exit_tex is None or self._exit_tex.size != shape:
+                if self._exit_tex is not None:
+                    self._objects.remove(self._exit_tex)
+                    self._exit_tex.release()
+                self._exit_tex = self._keep(self.ctx.texture(shape, 3, dtype="f4"))
+                self._exit_tex.repeat_x = self._exit_tex.repeat_y = False
+            self._exit_tex.write(data.tobytes())
+        self.terms = terms
+
+    def _upload_values(self, values, eta, roughness) -> None:
         v = np.asarray(values, dtype=np.float64)
         if v.shape != (3, self._n_cells) or not np.all(np.isfinite(v)):
             raise ValueError(f"cell values must be a finite (3, {self._n_cells}) array in mm^-2, got shape {v.shape}")
@@ -684,17 +777,26 @@ class Renderer:
         np.maximum(rad, 0.0, out=rad)
         self.buffers[2].write(rad.tobytes())
 
-    def set_vertex_radiance(self, radiance, *, eta: float, roughness: float | None = None) -> None:
-        """Draw a given diffuse radiance per vertex (before the exit Fresnel term),
+    def set_vertex_radiance(self, radiance, *, eta: float, roughness: float | None = None,
+                            terms: MaterialTerms | None = None) -> None:  # fmt: skip
+        """Draw a given diffuse radiance per vertex (before the exit term),
         (n_vertices, 3), W sr^-1 mm^-2, instead of the transports' dot product:
         e.g. :func:`~layerlux.render.transport.exitance_exact` / pi, the
-        brute-force exact-profile reference (not with ``dot_product="vertex"``)."""
+        brute-force exact-profile reference (not with ``dot_product="vertex"``).
+        ``terms``: draw it with these terms' exit and single scattering (their
+        cell values are not used); default the diffusion model's exit."""
         if self.dot_product == "vertex":
             raise ValueError("set_vertex_radiance needs dot_product 'compute' or 'cpu'")
         L = np.asarray(radiance, dtype=np.float64)
         if L.shape != (self.mesh.n_vertices, 3) or not np.all(np.isfinite(L)):
             raise ValueError(f"radiance must be a finite ({self.mesh.n_vertices}, 3) array, got shape {L.shape}")
-        self.set_cell_values(np.zeros((3, self._n_cells)), eta=eta, roughness=roughness)
+        zero = np.zeros((3, self._n_cells))
+        if terms is None:
+            self.set_cell_values(zero, eta=eta, roughness=roughness)
+        else:
+            from dataclasses import replace
+
+            self.set_terms(replace(terms, values=zero, eta=float(eta)), roughness=roughness)
         data = np.zeros((self._drawn.n_vertices, 4), np.float32)
         data[:, :3] = L[self._rows]
         self.buffers[2].write(data.tobytes())
@@ -729,8 +831,7 @@ class Renderer:
         if key not in self._tm_programs:
             vs, fs = self._sources(True, key)
             prog = self._keep(self.ctx.program(vertex_shader=vs, fragment_shader=fs))
-            vao = self._keep(self.ctx.vertex_array(
-                prog, [(self.vbo, "3f 3f", "in_pos", "in_normal")], index_buffer=self.ibo, index_element_size=4))  # fmt: skip
+            vao = self._vertex_array(prog)
             self._set_light_uniforms(prog)
             self._tm_programs[key] = (prog, vao)
         prog, vao = self._tm_programs[key]
@@ -768,7 +869,27 @@ class Renderer:
         prog["cam_pos"].value = tuple(map(float, self.camera.origin))
         prog["eta"].value = self.eta
         prog["alpha"].value = self.roughness
+        self._set_material_uniforms(prog)
         vao.render(moderngl.TRIANGLES)
+
+    def _set_material_uniforms(self, prog) -> None:
+        """The exact terms of the current material (none: the diffusion model's exit)."""
+        terms = self.terms
+        exact = terms is not None and terms.exact
+        values = {
+            "exact_exit": int(exact),
+            "exit_mu_lo": float(terms.exit_mu_in[0]) if exact else 0.0,
+            "ss_albedo": tuple(map(float, terms.single_albedo)) if exact else (0.0, 0.0, 0.0),
+            "ss_g": float(terms.g) if exact else 0.0,
+            "ss_depth": tuple(float(min(d, 1e30)) for d in terms.single_depth) if exact else (1e30,) * 3,
+            "surface_reflection": int(self.surface_reflection),
+        }
+        for name, value in values.items():
+            if name in prog:
+                prog[name].value = value
+        if exact and "exit_table" in prog:
+            self._exit_tex.use(location=1)
+            prog["exit_table"].value = 1
 
     def read(self) -> np.ndarray:
         """The last frame, (h, w, 4) float32: linear radiance (W sr^-1 mm^-2) and coverage."""

@@ -183,7 +183,7 @@ def test_editor_frame_matches_the_offline_renderer(display, sphere_ply, tmp_path
     basis = state.basis.__class__("box", 16).resolve(state.stack, mesh.diameter_mm)
     transport = precompute(mesh, lighting, basis.edges_mm, eta=state.eta)
     with Renderer(mesh, transport, lighting, size=SIZE, camera=camera) as ren:
-        ren.set_material(state.stack, basis, roughness=state.roughness)
+        ren.set_material(state.stack, basis, roughness=state.roughness, model="diffusion")  # the editor's model
         ref = ren.render()
     ed = read_exr(tmp_path / "ed.exr")
     # same driver, same shaders, same inputs: equal up to float32 rounding (one ulp-level difference

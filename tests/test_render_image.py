@@ -28,7 +28,6 @@ from layerlux.render import (
     Lighting,
     PointLight,
     Renderer,
-    cell_values_of,
     create_context,
     exitance_exact,
     load_mesh,
@@ -41,6 +40,7 @@ from layerlux.render import (
     write_png,
 )
 from layerlux.render.lighting import fresnel_transmittance
+from layerlux.render.material import material_terms
 
 DATA = REPO / "tests" / "data" / "render"
 STACK = LayerStack.from_json(REPO / "sample_data" / "two_layer.json")
@@ -115,7 +115,7 @@ def test_compute_and_vertex_paths_agree_and_match_numpy(scene, ctx):
     # where a dim pixel interpolates a few such vertices: bound 1e-4
     assert np.allclose(c, a, rtol=1e-4, atol=1e-6 * a[..., :3].max())
     # the per-vertex radiance is (1/pi) sum_j v_j T_j (numpy, float64)
-    want = transport.exitance(cell_values_of(STACK, basis)) / np.pi
+    want = transport.exitance(material_terms(STACK, basis).values) / np.pi
     assert np.allclose(rad, want, rtol=1e-5, atol=1e-6 * want.max())
     assert np.allclose(rad_cpu, want, rtol=1e-5, atol=1e-6 * want.max())
     # float16 storage: scaled per cell, so ~1e-4 relative
@@ -125,11 +125,12 @@ def test_compute_and_vertex_paths_agree_and_match_numpy(scene, ctx):
 
 
 def test_basis_render_against_the_exact_profile_render(scene, ctx):
-    # images with 64 box functions and with the brute-force exact profile: 1% RMSE over the lit pixels
+    # images with 64 box functions and with the brute-force profile: 1% RMSE over the lit pixels
+    # (the diffusion model's profile: exitance_exact takes a stack's diffusion profile)
     mesh, basis, transport, camera = scene
     exact = exitance_exact(mesh, transport.irradiance, STACK) / np.pi
     with Renderer(mesh, transport, LIGHTS, size=SIZE, camera=camera, ctx=ctx) as r:
-        r.set_material(STACK, basis)
+        r.set_material(STACK, basis, model="diffusion")
         img = r.render()
         r.set_vertex_radiance(exact, eta=STACK.layers[0].eta)
         ref = r.render()
@@ -144,11 +145,17 @@ def test_index_matched_material_has_no_surface_terms(scene, ctx):
     layer = STACK.layers[1].replace(eta=1.0)
     stack = LayerStack((layer,))
     with Renderer(mesh, transport, LIGHTS, size=SIZE, camera=camera, ctx=ctx) as r:
-        r.set_material(stack, basis, roughness=0.05)
+        r.set_material(stack, basis, roughness=0.05, model="diffusion")
         img = r.render()
         rad = r.vertex_radiance()
+        # the exact terms: the same picture with and without the surface's reflection
+        r.set_material(stack, basis, roughness=0.05)
+        with_surface = r.render()
+        r.surface_reflection = False
+        without = r.render()
     lit = img[..., 3] > 0
     assert img[lit, :3].max() <= rad.max() * (1 + 1e-5)  # no highlight above the diffuse
+    assert np.array_equal(with_surface, without)
     assert fresnel_transmittance(np.array([0.0, 0.3, 1.0]), 1.0).tolist() == [1.0, 1.0, 1.0]
 
 
@@ -236,7 +243,7 @@ def test_vertex_shading_preview(scene, ctx):
     mesh, basis, transport, camera = scene
     with Renderer(mesh, transport, LIGHTS, size=SIZE, camera=camera, ctx=ctx) as r:
         matched = LayerStack(tuple(layer.replace(eta=1.0) for layer in STACK.layers))
-        r.set_material(matched, basis, roughness=0.3)
+        r.set_material(matched, basis, roughness=0.3, model="diffusion")  # the exact terms vary per pixel
         _, e = tonemap(r.render())
         a, b = _tonemapped(r, ctx, e), _tonemapped(r, ctx, e, vertex_shading=True)
         assert np.abs(a - b).max() <= 1

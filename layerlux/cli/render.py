@@ -44,6 +44,10 @@ def register(sub) -> None:
     p.add_argument("--camera-origin", type=float, nargs=3, metavar=("X", "Y", "Z"), help="camera position, mm")
     p.add_argument("--camera-target", type=float, nargs=3, metavar=("X", "Y", "Z"), help="point looked at, mm")
     p.add_argument("--camera-up", type=float, nargs=3, metavar=("X", "Y", "Z"), help="up direction (default +y)")
+    p.add_argument("--model", choices=("auto", "exact", "diffusion"), default="auto",
+                   help="forward model: auto/exact draw the exact multiple-scattering profile, its exit shape for the "
+                        "light's angle and single scattering where the exact model serves the material; diffusion "
+                        "the dipole/multipole with a Lambertian exit (default auto)")  # fmt: skip
     add_scene_args(p, exposure_help="PNG exposure multiplier (default: automatic)")
     p.set_defaults(func=run)
 
@@ -163,8 +167,9 @@ def run(args) -> int:
             dot_product=args.dot_product, ctx=ctx,
         ) as r:
             t2 = time.perf_counter()
-            r.set_material(stack, basis, roughness=args.roughness)
+            r.set_material(stack, basis, roughness=args.roughness, model=args.model)
             image = r.render()
+            print(f"model: {r.terms.model}")
             print(f"frame: {1e3 * (time.perf_counter() - t2):.1f} ms at {w}x{h} (dot product: {r.dot_product})")
     finally:
         ctx.release()

@@ -272,7 +272,7 @@ class EditorApp:
         self._shown = None  # the renderer whose frame the window shows
         self._uploaded: dict = {}  # renderer -> version of the material it holds
         self._material_version = 0
-        self._values = None  # (cell values, eta, roughness) of the current material
+        self._values = None  # (renderer terms, eta, roughness) of the current material
         self._last_change = -math.inf  # perf_counter of the last edit of material or view
         self.basis = None  # of the transports the renderer has
         self.edit_path: st.EditPath | None = None
@@ -463,7 +463,7 @@ class EditorApp:
         waited = time.perf_counter() - t0
         if captured is None:
             captured = self.edit_path.captured_fraction(s.stack, res.values)
-        self._values = (res.values, s.eta, s.roughness)
+        self._values = (res.terms, s.eta, s.roughness)
         self._material_version += 1
         t0 = time.perf_counter()
         self._upload(self._active_renderer())
@@ -524,8 +524,8 @@ class EditorApp:
 
     def _upload(self, r) -> None:
         if self._values is not None and self._uploaded.get(id(r)) != self._material_version:
-            values, eta, roughness = self._values
-            r.set_cell_values(values, eta=eta, roughness=roughness)
+            terms, eta, roughness = self._values
+            r.set_terms(replace(terms, eta=float(eta)), roughness=roughness)
             self._uploaded[id(r)] = self._material_version
 
     def draw_scene(self, *, at_rest: bool = False) -> bool:

@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from layerlux.profiles import LayerStack, make_basis, preset_layer, preset_names, reflectance, total_reflectance
+from layerlux.profiles import (LayerStack, make_basis, models_used, preset_layer, preset_names, reflectance,
+                               total_reflectance)
 
 __all__ = [
     "COEFFICIENTS",
@@ -541,20 +542,37 @@ class EditPath:
     basis : layerlux.profiles.ProfileBasis
     """
 
-    def __init__(self, basis):
+    def __init__(self, basis, model: str = "diffusion"):
+        from layerlux.render.material import _check_model
         from layerlux.render.renderer import profile_grid_for
 
+        _check_model(model)
         self.basis = basis
+        self.model = model
         self.r_mm = profile_grid_for(basis)
 
     def cell_values(self, stack: LayerStack) -> "EditResult":
-        """The stack's profile on the basis's cells, with timings."""
+        """The stack's terms on the basis's cells (:func:`layerlux.render.material.material_terms`), with timings.
+
+        The editor's default model is the diffusion model, the fast preview
+        (an edit costs about a millisecond); ``model="auto"`` draws what
+        ``layerlux render`` draws, at the exact model's cost per edit (a
+        layered stack's Monte Carlo is simulated afresh for every new
+        thickness or index, seconds).
+        """
+        from layerlux.render.material import MaterialTerms, material_terms
+
         t0 = time.perf_counter()
-        R = reflectance(stack, self.r_mm, model="diffusion")  # what the renderer draws
+        R = reflectance(stack, self.r_mm, model="diffusion")  # the plot's profile
         t1 = time.perf_counter()
-        values = self.basis.cell_values(self.basis.project(self.r_mm, R))
+        if self.model == "diffusion":
+            values = self.basis.cell_values(self.basis.project(self.r_mm, R))
+            used = models_used(stack, "diffusion")[0][0]
+            terms = MaterialTerms(values, float(stack.layers[0].eta), used)
+        else:
+            terms = material_terms(stack, self.basis, model=self.model, r_mm=self.r_mm)
         t2 = time.perf_counter()
-        return EditResult(values, R, profile_s=t1 - t0, projection_s=t2 - t1)
+        return EditResult(terms.values, R, profile_s=t1 - t0, projection_s=t2 - t1, terms=terms)
 
     def captured_fraction(self, stack: LayerStack, values) -> np.ndarray:
         """Per channel, the share of the total diffuse reflectance that the
@@ -575,3 +593,4 @@ class EditResult:
     R: np.ndarray
     profile_s: float
     projection_s: float
+    terms: object = None  # the renderer's MaterialTerms
