@@ -124,6 +124,21 @@ def lit_mask(alpha: np.ndarray, pt: np.ndarray) -> np.ndarray:
     return inner & (lum > 0.02 * np.percentile(lum[cov], 99))
 
 
+def block_error(a: np.ndarray, b: np.ndarray, mask: np.ndarray, k: int = 4) -> float:
+    """Mean relative error of k x k block means over the blocks wholly inside ``mask``: the path tracer's noise
+    divided by about k, the model's error at k-pixel resolution kept."""
+    h, w = mask.shape[0] // k * k, mask.shape[1] // k * k
+
+    def blocks(x):
+        return x[:h, :w].reshape(h // k, k, w // k, k, -1).mean(axis=(1, 3))
+
+    full = mask[:h, :w].reshape(h // k, k, w // k, k).all(axis=(1, 3))
+    if full.sum() < 5:
+        return float("nan")
+    A, B = blocks(a)[full], blocks(b)[full]
+    return float(np.mean(np.linalg.norm(A - B, axis=-1) / np.maximum(np.linalg.norm(B, axis=-1), 1e-30)))
+
+
 def stats(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[float, float, float]:
     # per pixel: |a - b| / |b| with |.| the Euclidean norm over R, G, B (a dim channel's noise
     # does not blow up the ratio)
@@ -173,6 +188,7 @@ def main() -> None:
     # eta > 1 (a smooth "dielectric" in Mitsuba) is accepted, but Mitsuba's volpath cannot connect a scattering
     # event to a directional light through a smooth dielectric: such images come back black (measured)
     ap.add_argument("--etas", type=float, nargs="+", default=[1.0])
+    ap.add_argument("--single", choices=("traced", "flat"), default="traced", help="the renderer's single scattering")
     ap.add_argument("--out", default=str(REPO / "out" / "mitsuba"))
     a = ap.parse_args()
     import pymeshlab
@@ -184,7 +200,7 @@ def main() -> None:
     size = tuple(a.size)
     light = Lighting((DirectionalLight(LIGHT_DIR, 1.0),))
     print(f"# {machine()}")
-    print(f"{size[0]}x{size[1]} pixels, {a.spp} spp; light travelling {LIGHT_DIR.tolist()}")
+    print(f"{size[0]}x{size[1]} pixels, {a.spp} spp; light travelling {LIGHT_DIR.tolist()}; single scattering {a.single}")
     ctx = create_context()
     summary = []
     for mesh_name in a.meshes:
@@ -201,7 +217,8 @@ def main() -> None:
                 t = time.perf_counter()
                 tr = precompute(mesh, light, basis.edges_mm, eta=eta, ctx=ctx)
                 t_pre = time.perf_counter() - t
-                with Renderer(mesh, tr, light, size=size, camera=camera, ctx=ctx, surface_reflection=False) as r:
+                with Renderer(mesh, tr, light, size=size, camera=camera, ctx=ctx, surface_reflection=False,
+                              single_scattering=a.single) as r:
                     r.set_material(stack, basis)
                     used = r.terms.model
                     exact_img = r.render()
@@ -222,21 +239,24 @@ def main() -> None:
                 masks = region_masks(lit_mask(alpha, pt), per_pixel)
                 print(f"\n## {mesh_name}, {name}, eta = {eta:g} (r_max {basis.r_max_mm:.1f} mm, {used})")
                 print(f"times: precompute {t_pre:.1f} s, Mitsuba {variant} {t_pt:.0f} s")
-                print("| region | pixels | exact: mean rel. error | 95th pct | bias | diffusion: mean rel. error | bias "
-                      "| reference noise |")
-                print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+                print("| region | pixels | exact: mean rel. error | 95th pct | bias | 4x4 blocks | diffusion: mean rel. "
+                      "error | bias | 4x4 blocks | reference noise | 4x4 blocks |")
+                print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
                 for region in REGIONS:
                     m = masks[region]
                     if m.sum() < 20:
-                        print(f"| {region} | {int(m.sum())} | - | - | - | - | - | - |")
+                        print(f"| {region} | {int(m.sum())} |" + " - |" * 9)
                         continue
                     me, pe, be = stats(exact_img[..., :3], pt, m)
                     md, _, bd = stats(diff_img[..., :3], pt, m)
                     noise = stats(pt2, pt, m)[0] / np.sqrt(2.0)
+                    ke, kd = block_error(exact_img[..., :3], pt, m), block_error(diff_img[..., :3], pt, m)
+                    kn = block_error(pt2, pt, m) / np.sqrt(2.0)
                     print(f"| {region} | {int(m.sum())} | {100 * me:.1f}% | {100 * pe:.1f}% | {100 * be:+.1f}% | "
-                          f"{100 * md:.1f}% | {100 * bd:+.1f}% | {100 * noise:.1f}% |")  # fmt: skip
+                          f"{100 * ke:.1f}% | {100 * md:.1f}% | {100 * bd:+.1f}% | {100 * kd:.1f}% | {100 * noise:.1f}% | "
+                          f"{100 * kn:.1f}% |")  # fmt: skip
                     if region in ("all lit", "cos(light) > 0.5"):
-                        summary.append((mesh_name, name, eta, region, me, md, noise))
+                        summary.append((mesh_name, name, eta, region, me, md, noise, ke, kd, kn))
                 tag = f"{mesh_name}_{name}_eta{eta:g}"
                 for label, img in (("pt", pt), ("exact", exact_img[..., :3]), ("diffusion", diff_img[..., :3])):
                     write_exr(out / f"{tag}_{label}.exr", img)
@@ -245,10 +265,12 @@ def main() -> None:
                 write_png(out / f"{tag}_pt_exact_diffusion.png", tonemap(strip, exposure=exposure)[0])
     ctx.release()
     print("\n## summary: mean relative error in lit pixels (exact / diffusion)")
-    print("| mesh | material | eta | region | exact | diffusion | reference noise |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
-    for mesh_name, name, eta, region, me, md, noise in summary:
-        print(f"| {mesh_name} | {name} | {eta:g} | {region} | {100 * me:.1f}% | {100 * md:.1f}% | {100 * noise:.1f}% |")
+    print("| mesh | material | eta | region | exact | diffusion | reference noise | exact, 4x4 blocks | diffusion, "
+          "4x4 | noise, 4x4 |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for mesh_name, name, eta, region, me, md, noise, ke, kd, kn in summary:
+        print(f"| {mesh_name} | {name} | {eta:g} | {region} | {100 * me:.1f}% | {100 * md:.1f}% | {100 * noise:.1f}% | "
+              f"{100 * ke:.1f}% | {100 * kd:.1f}% | {100 * kn:.1f}% |")
 
 
 if __name__ == "__main__":

@@ -13,9 +13,14 @@ The seed paper's sec. 7 as a pipeline of one module per step:
   annulus of the profile basis's partition, the sum of irradiance times area
   (compute shader, spatial grid, a brute-force numpy reference, an ``.npz``
   cache keyed by a hash of its inputs).
+* :mod:`~layerlux.render.material` -- :func:`material_terms`: what the
+  renderer draws of a material, from one forward model (the exact
+  multiple-scattering profile, its exit shape for the light's angle, single
+  scattering; or the diffusion model, the fast mode).
 * :mod:`~layerlux.render.renderer` -- :class:`Renderer`: the dot product of
-  the transports with the material's cell values, the exit Fresnel term and a
-  GGX specular, headless through EGL; PNG and EXR output.
+  the transports with the material's cell values, the exit term (exact or
+  Fresnel-Lambertian), single scattering per pixel and a GGX specular,
+  headless through EGL; PNG and EXR output.
 
 Units: mm, mm^2, W mm^-2 (irradiance), W sr^-1 (intensity), W sr^-1 mm^-2
 (radiance); colour is the last axis of per-vertex and per-pixel arrays.
@@ -57,6 +62,7 @@ from .mesh import (
     mesh_from_arrays,
     remesh,
 )
+from .material import MaterialTerms, material_terms
 from .renderer import (
     Camera,
     Renderer,
@@ -123,6 +129,8 @@ __all__ = [
     "default_cache_dir",
     "Camera",
     "Renderer",
+    "MaterialTerms",
+    "material_terms",
     "cell_values_of",
     "profile_grid_for",
     "srgb_to_linear",

@@ -56,6 +56,7 @@ __all__ = [
     "load_environment",
     "fresnel_transmittance",
     "compute_irradiance",
+    "incidence_cosines",
 ]
 
 
@@ -468,13 +469,19 @@ def _any_perpendicular(d: np.ndarray) -> np.ndarray:
     return a
 
 
-def _directional_visibility(sm: _ShadowMapper, mesh: Mesh, toward: np.ndarray) -> np.ndarray:
-    """Visibility of every vertex from the direction ``toward`` (unit, pointing to the light)."""
+def directional_map_frame(mesh: Mesh, toward: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(view, projection, half-width mm) of the orthographic depth map of a directional light over the mesh."""
     c = mesh.center_mm
     radius = 0.5 * mesh.diameter_mm * 1.01 + 1e-9
     eye = c + toward * 2.0 * radius
     view = _gl.look_at(eye, c, _any_perpendicular(toward))
     proj = _gl.orthographic(radius, radius, 0.5 * radius, 3.5 * radius)
+    return view, proj, radius
+
+
+def _directional_visibility(sm: _ShadowMapper, mesh: Mesh, toward: np.ndarray) -> np.ndarray:
+    """Visibility of every vertex from the direction ``toward`` (unit, pointing to the light)."""
+    view, proj, radius = directional_map_frame(mesh, toward)
     depth = sm.render(view, proj)
     texel = 2.0 * radius / sm.res
     # normal offset and a constant bias of a couple of texels keep a lit vertex

@@ -62,6 +62,7 @@ class MaterialTerms:
     single_albedo : (3,) single-scattering albedo of the top layer (0: no single-scattering term)
     g : the top layer's Henyey-Greenstein g
     single_depth : (3,) optical depth sigma_t d of the top layer (inf for a half-space)
+    single_sigma_t : (3,) extinction sigma_t of the top layer, mm^-1 (the traced single scattering's)
     """
 
     values: np.ndarray
@@ -72,6 +73,7 @@ class MaterialTerms:
     single_albedo: np.ndarray = field(default_factory=lambda: np.zeros(3))
     g: float = 0.0
     single_depth: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
+    single_sigma_t: np.ndarray = field(default_factory=lambda: np.ones(3))
 
     @property
     def exact(self) -> bool:
@@ -113,11 +115,11 @@ def _exit_table_layered(stack) -> tuple[np.ndarray, np.ndarray]:
     return np.repeat(K[:, None, :], 2, axis=1), np.array([0.0, 1.0])
 
 
-def _single_params(layer, depth_mm: float) -> tuple[np.ndarray, float, np.ndarray]:
+def _single_params(layer, depth_mm: float) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
     sigma_s = np.asarray(layer.sigma_s_prime, float) / (1.0 - layer.g)
     st = np.asarray(layer.sigma_a, float) + sigma_s
     depth = st * depth_mm if math.isfinite(depth_mm) else np.full(3, np.inf)
-    return sigma_s / st, float(layer.g), depth
+    return sigma_s / st, float(layer.g), depth, st
 
 
 def material_terms(stack, basis, *, model: str = "auto", r_mm=None) -> MaterialTerms:
@@ -144,9 +146,9 @@ def material_terms(stack, basis, *, model: str = "auto", r_mm=None) -> MaterialT
             _, layer, eta = ex
             R = _exact.multiple(layer.sigma_a, layer.sigma_s_prime, eta, layer.g, r, None)
             K, mu_in = _exit_table_halfspace(layer, eta)
-            a, g, depth = _single_params(layer, math.inf)
+            a, g, depth, st = _single_params(layer, math.inf)
             return MaterialTerms(basis.cell_values(basis.project(r, R)), eta_top, "exact (tables)", K, mu_in, a, g,
-                                 depth)  # fmt: skip
+                                 depth, st)  # fmt: skip
         if ex is not None:
             from layerlux.profiles import layered_mc
 
@@ -154,9 +156,9 @@ def material_terms(stack, basis, *, model: str = "auto", r_mm=None) -> MaterialT
             R = layered_mc.profiles(eff, r, what="R")
             K, mu_in = _exit_table_layered(eff)
             top = eff.layers[0]
-            a, g, depth = _single_params(top, math.inf if top.semi_infinite else float(top.thickness))
+            a, g, depth, st = _single_params(top, math.inf if top.semi_infinite else float(top.thickness))
             return MaterialTerms(basis.cell_values(basis.project(r, R)), eta_top, "exact (Monte Carlo)", K, mu_in,
-                                 a, g, depth)  # fmt: skip
+                                 a, g, depth, st)  # fmt: skip
     used = _model.models_used(stack, "diffusion")[0][0]
     R = _model.reflectance(stack, r, model="diffusion")
     return MaterialTerms(basis.cell_values(basis.project(r, R)), eta_top, used)

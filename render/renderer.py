@@ -21,9 +21,29 @@ disc, E_o pi (min(e_j+1, rho)^2 - min(e_j, rho)^2), so they are summed in
 closed form from a cumulative table of the cell values instead of being
 stored (about half of 64 geometric cells on the meshes of the benchmarks).
 
-Per pixel, the fragment shader multiplies L_d by the Fresnel transmittance at
+The material's terms come from one forward model (:mod:`layerlux.render.material`,
+``model`` "auto" / "exact" / "diffusion").  With the exact model (the default
+where it serves the material) v is the *multiple-scattering* profile, and per
+pixel the fragment shader
+
+* multiplies L_d by the exact exit shape K(mu_i, mu_o): pi L / M of a flat
+  half-space lit by a broad beam entering at internal cosine mu_i (the
+  vertex's irradiance-weighted incidence, interpolated) and seen at mu_o
+  (:mod:`layerlux.profiles.incidence`), a (exit cosine x entering cosine)
+  texture per material: Fresnel, refraction and 1/eta^2 included;
+* adds the top layer's single scattering per light: marched along the
+  refracted view ray through the body with the light's depth map giving the
+  path the light took inside ("traced", directional lights), or the flat
+  half-space's closed form with the shadow visibility ("flat", point lights
+  and ``single_scattering="flat"``); both are the Hanrahan-Krueger closed form
+  on a flat surface, so that a flat half-space is drawn exactly
+  (``tests/test_render_exact.py``).
+
+With the diffusion model (``model="diffusion"``, :meth:`Renderer.set_cell_values`)
+the fragment shader multiplies L_d by the Fresnel transmittance at
 the exit, F_t(eta, w_o) = 1 - F_r(n . w_o) (Jensen et al. 2001, eq. 5, the
-seed's eq. 1), and adds the surface reflection of the dielectric top layer: a
+seed's eq. 1), a Lambertian exit with no single scattering.  Either way it
+adds the surface reflection of the dielectric top layer: a
 GGX (Trowbridge-Reitz) microfacet specular with the layer's eta, a roughness
 alpha and the Smith height-correlated masking term, for each light (with its
 shadow-map visibility interpolated from the vertices), and, with an
@@ -80,6 +100,8 @@ __all__ = [
     "read_exr",
 ]
 
+#: side of the directional lights' depth maps of the traced single scattering
+LIGHT_MAP_RESOLUTION = 1024
 #: float16 storage: each (cell, channel) is scaled so that its largest value is this
 _HALF_TARGET = 16384.0
 
@@ -269,6 +291,66 @@ float ggx_lambda(float cos_t, float a2) {{
     float c2 = max(cos_t * cos_t, 1e-8);
     return 0.5 * (-1.0 + sqrt(1.0 + a2 * (1.0 - c2) / c2));
 }}
+#if TRACED
+// single scattering along the refracted view ray through the body, lit through the light's depth map
+// (the first surface towards the light): L inside = int sigma_s p F(p) e^(-sigma_t s) ds, F the flux density of
+// the beam at p; on a flat surface it is the closed form (Hanrahan & Krueger) to the quadrature's accuracy
+uniform int ss_traced;
+uniform vec3 ss_sigma_t;              // mm^-1
+uniform sampler2DArray light_depth;   // per light: view-axis depth (mm) of the first surface
+uniform mat4 light_vp[N_LIGHTS];
+uniform mat4 light_v[N_LIGHTS];
+uniform int light_has_map[N_LIGHTS];
+uniform float light_map_eps;          // 1.5 texels of the maps (mm): how far in front of its surface a point still counts as inside
+#define SS_STEPS 32
+vec3 traced_single(int l, vec3 pos, vec3 n, vec3 v, vec3 wi, vec3 E, float cos_i, float mo) {{
+    vec3 r_in = refract(-v, n, 1.0 / eta);            // the view ray inside, away from the camera
+    if (dot(r_in, r_in) < 0.5) return vec3(0.0);
+    vec3 d_l;                                        // the light's travel inside
+    vec3 F;                                          // flux density across the beam just inside
+    float scale;                                     // refracted / straight path length (1 on the flat)
+    float mi;
+    if (cos_i > 0.0) {{
+        mi = inside_cosine(cos_i, eta);
+        d_l = refract(-wi, n, 1.0 / eta);
+        F = E * (cos_i * (1.0 - fresnel_from_air(cos_i, eta)) / mi);
+        scale = cos_i / mi;
+    }} else {{
+        // lit from behind (a thin part, beyond the terminator): entered elsewhere, at an unknown angle
+        mi = 1.0;
+        d_l = -wi;
+        F = E * (1.0 - fresnel_from_air(1.0, eta));
+        scale = 1.0;
+    }}
+    float ct = dot(d_l, -r_in);
+    float st_bar = dot(ss_sigma_t, vec3(1.0 / 3.0));
+    float lambda = st_bar * (1.0 + mo / mi);          // the flat integrand's decay along the view ray
+    vec3 thick = ss_depth / ss_sigma_t;               // the top layer's thickness (mm); huge for a half-space
+    vec3 acc = vec3(0.0);
+    // lit from the front: steps with the flat integrand's exponential density (exact there); from behind the
+    // integrand is flat up to the far side, which is unknown: twice as many equal steps over six mean free paths
+    int steps = cos_i > 0.0 ? SS_STEPS : 2 * SS_STEPS;
+    float h = 6.0 / (st_bar * float(steps));
+    for (int k = 0; k < steps; ++k) {{
+        float u = (float(k) + 0.5) / float(steps);
+        float s = cos_i > 0.0 ? -log(1.0 - u) / lambda : (float(k) + 0.5) * h;
+        float w = cos_i > 0.0 ? 1.0 / (lambda * (1.0 - u) * float(steps)) : h;
+        vec3 p = pos + r_in * s;
+        vec4 q = light_vp[l] * vec4(p, 1.0);
+        vec2 uv = q.xy / q.w * 0.5 + 0.5;
+        // outside the map is outside the body; so is a point nearer the light than the first surface (the
+        // view ray has left a thin part through the side the light comes from)
+        if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) continue;
+        float stored = texture(light_depth, vec3(uv, float(l))).r;
+        float dp = -(light_v[l] * vec4(p, 1.0)).z;
+        if (dp < stored - (cos_i > 0.0 ? light_map_eps : 0.0)) continue;  // (a lit point reads its own surface)
+        float dl = max(dp - stored, 0.0) * scale;
+        vec3 inside = vec3(greaterThan(thick, vec3(s * mo)));
+        acc += inside * exp(-ss_sigma_t * (s + dl)) * w;
+    }}
+    return F * ss_albedo * ss_sigma_t * hg_phase(ct, ss_g) * acc;
+}}
+#endif
 // light l at pos: its irradiance across its direction (W/mm^2) and the direction towards it
 vec3 light_at(int l, vec3 pos, out vec3 wi) {{
     if (light_kind[l] == 0) {{
@@ -305,6 +387,12 @@ vec3 shade(vec3 pos, vec3 n, vec3 diffuse, float vis[N_LIGHTS], float mu_air) {{
             vec3 wi;
             vec3 E = light_at(l, pos, wi);
             float cos_i = dot(n, wi);
+#if TRACED
+            if (ss_traced != 0 && light_has_map[l] != 0) {{
+                L += traced_single(l, pos, n, v, wi, E, cos_i, mo) * (t_o / (eta * eta));
+                continue;
+            }}
+#endif
             if (cos_i <= 0.0 || vis[l] <= 0.0) continue;
             float mi = inside_cosine(cos_i, eta);
             float si = sqrt(max(1.0 - mi * mi, 0.0));
@@ -347,6 +435,7 @@ vec3 shade(vec3 pos, vec3 n, vec3 diffuse, float vis[N_LIGHTS], float mu_air) {{
 _VS = """
 #version 430
 #define N_LIGHTS {n_lights}
+#define TRACED {traced}
 #define DOT_IN_VS {dot_in_vs}
 #define SHADE_IN_VS {shade_in_vs}
 #define PI 3.14159265358979
@@ -396,6 +485,7 @@ void main() {{
 _FS = """
 #version 430
 #define N_LIGHTS {n_lights}
+#define TRACED {traced}
 #define TONEMAP {tonemap}
 #define SHADE_IN_VS {shade_in_vs}
 #define PI 3.14159265358979
@@ -467,6 +557,12 @@ class Renderer:
     precision : {"float16", "float32"}
         Storage of the transports on the GPU.
     dot_product : {"auto", "compute", "vertex", "cpu"}
+    single_scattering : {"traced", "flat"}
+        How the exact model's single scattering meets the geometry: "traced"
+        marches the refracted view ray through the body, lit through each
+        directional light's depth map (light crossing thin parts and the
+        terminator included; point lights use "flat"); "flat": the flat
+        half-space's closed form at each pixel with its shadow visibility.
     surface_reflection : bool
         False leaves out the top layer's specular reflection (of the lights and
         the environment): the light that went through the material only.
@@ -495,6 +591,7 @@ class Renderer:
         dot_product: str = "auto",
         display=None,
         surface_reflection: bool = True,
+        single_scattering: str = "flat",
         ctx=None,
     ):
         import moderngl
@@ -527,6 +624,9 @@ class Renderer:
         self.dot_product = dot_product
         self.display = display
         self.surface_reflection = bool(surface_reflection)
+        if single_scattering not in ("traced", "flat"):
+            raise ValueError(f"single_scattering must be 'traced' or 'flat', got {single_scattering!r}")
+        self.single_scattering = single_scattering
         self.camera = camera if camera is not None else Camera.auto(mesh, w / h)
         self.eta = 1.0
         self.roughness = 0.3
@@ -570,11 +670,15 @@ class Renderer:
         in_vs = self.dot_product == "vertex"
         shade = _SHADE.format(fresnel=_gl.GLSL_FRESNEL)
 
+        traced = self._build_light_maps(moderngl)
+
         def sources(tonemap: bool, in_vertex: bool) -> tuple[str, str]:
-            vs = _VS.format(n_lights=n_lights, dot_in_vs=int(in_vs), diffuse=diffuse if in_vs else "",
-                            shade_in_vs=int(in_vertex), shade=shade if in_vertex else "")  # fmt: skip
-            fs = _FS.format(n_lights=n_lights, tonemap=int(tonemap), shade_in_vs=int(in_vertex),
-                            shade="" if in_vertex else shade)  # fmt: skip
+            # the preview shades at the vertices: no march there (it would be smeared over each triangle)
+            vs = _VS.format(n_lights=n_lights, traced=int(traced and in_vertex), dot_in_vs=int(in_vs),
+                            diffuse=diffuse if in_vs else "", shade_in_vs=int(in_vertex),
+                            shade=shade if in_vertex else "")  # fmt: skip
+            fs = _FS.format(n_lights=n_lights, traced=int(traced and not in_vertex), tonemap=int(tonemap),
+                            shade_in_vs=int(in_vertex), shade="" if in_vertex else shade)  # fmt: skip
             return vs, fs
 
         self._sources = sources
@@ -646,6 +750,38 @@ class Renderer:
         if env is not None:
             self._set_environment(env, moderngl)
         self._set_light_uniforms(self.prog)
+
+    def _build_light_maps(self, moderngl) -> bool:
+        """Depth maps of the directional lights for the traced single scattering; False if there are none."""
+        from .lighting import _ShadowMapper, directional_map_frame
+
+        self._light_maps = None
+        if self.single_scattering != "traced":
+            return False
+        lights = [(i, l) for i, l in enumerate(self.lighting.lights) if isinstance(l, DirectionalLight)]
+        if not lights:
+            return False
+        res = LIGHT_MAP_RESOLUTION
+        n_lights = max(len(self.lighting.lights), 1)
+        vp = np.tile(np.eye(4), (n_lights, 1, 1))
+        v = np.tile(np.eye(4), (n_lights, 1, 1))
+        has = np.zeros(n_lights, np.int32)
+        depth = np.zeros((n_lights, res, res), np.float32)
+        sm = _ShadowMapper(self.ctx, self.mesh, res)
+        try:
+            for i, light in lights:
+                view, proj, _ = directional_map_frame(self.mesh, -light.direction)
+                d = sm.render(view, proj)
+                depth[i] = np.where(np.isfinite(d), d, 1e30)
+                vp[i], v[i], has[i] = proj @ view, view, 1
+        finally:
+            sm.release()
+        tex = self._keep(self.ctx.texture_array((res, res, n_lights), 1, depth.tobytes(), dtype="f4"))
+        tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        tex.repeat_x = tex.repeat_y = False
+        _, _, radius = directional_map_frame(self.mesh, -lights[0][1].direction)
+        self._light_maps = (tex, vp, v, has, 3.0 * radius / res)
+        return True
 
     def _vertex_array(self, prog):
         return self._keep(self.ctx.vertex_array(
@@ -890,6 +1026,16 @@ class Renderer:
         if exact and "exit_table" in prog:
             self._exit_tex.use(location=1)
             prog["exit_table"].value = 1
+        if "ss_traced" in prog:
+            tex, vp, v, has, eps = self._light_maps
+            prog["light_map_eps"].value = eps
+            prog["ss_traced"].value = int(exact)
+            prog["ss_sigma_t"].value = tuple(map(float, terms.single_sigma_t)) if exact else (1.0, 1.0, 1.0)
+            tex.use(location=2)
+            prog["light_depth"].value = 2
+            prog["light_vp"].write(b"".join(_gl.gl_matrix(m) for m in vp))
+            prog["light_v"].write(b"".join(_gl.gl_matrix(m) for m in v))
+            prog["light_has_map"].write(np.asarray(has, np.int32).tobytes())
 
     def read(self) -> np.ndarray:
         """The last frame, (h, w, 4) float32: linear radiance (W sr^-1 mm^-2) and coverage."""

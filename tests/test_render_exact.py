@@ -44,17 +44,20 @@ def slab(request, ctx):
     return eta, stack, mesh, lights, basis, transport
 
 
+@pytest.mark.parametrize("single", ["flat", "traced"])
 @pytest.mark.parametrize("view_deg,phi_deg", [(0.0, 0.0), (40.0, 180.0), (65.0, 90.0)])
-def test_flat_half_space_is_the_exact_answer(slab, ctx, view_deg, phi_deg):
+def test_flat_half_space_is_the_exact_answer(slab, ctx, view_deg, phi_deg, single):
     # the centre pixel against pi L / E = K_m + K_1 of profiles/incidence.py at the same angles: the transports'
     # quadrature and the 20 mm cut (0.2% of the multiple scattering), the float16 storage (1e-4) and the
-    # K table's linear interpolation in mu_o (32 nodes): within 0.5% measured, bound 1.5%.  The diffusion model
+    # K table's linear interpolation in mu_o (32 nodes), for "traced" the march (exact on the flat for equal
+    # channels; skin1's sigma_t spans 0.77-1.49 mm^-1): within 0.7% measured, bound 1.5%.  The diffusion model
     # is 5-27% off the same answer here (the dipole's missing single scattering and Lambertian exit)
     eta, stack, mesh, lights, basis, transport = slab
     th_o, ph = math.radians(view_deg), math.radians(phi_deg)
     v = np.array([math.sin(th_o) * math.cos(ph), math.sin(th_o) * math.sin(ph), math.cos(th_o)])
     cam = Camera(list(200.0 * v), [0.0, 0.0, 0.0], [0.0, 1.0, 0.0] if abs(v[1]) < 0.9 else [1.0, 0.0, 0.0], 2.0)
-    with Renderer(mesh, transport, lights, size=(16, 16), camera=cam, ctx=ctx, surface_reflection=False) as r:
+    with Renderer(mesh, transport, lights, size=(16, 16), camera=cam, ctx=ctx, surface_reflection=False,
+                  single_scattering=single) as r:
         r.set_material(stack, basis)
         assert r.terms.model == "exact (tables)"
         px = r.render()[8, 8, :3]
@@ -88,3 +91,42 @@ def test_terms_record_their_model_and_reject_a_bad_one(slab):
     assert not d.exact and d.model.startswith("diffusion")
     with pytest.raises(ValueError, match="model must be one of"):
         material_terms(stack, basis, model="dipole")
+
+
+def _two_planes(d: float, half: float = 20.0, n: int = 21):
+    """A slab of thickness d as two parallel square planes: the front at z = 0 facing +z, the back at z = -d."""
+    x = np.linspace(-half, half, n)
+    X, Y = np.meshgrid(x, x)
+    front = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)
+    back = front - [0.0, 0.0, d]
+    i = np.arange(n * n).reshape(n, n)
+    a, b, c, e = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel()
+    f_front = np.concatenate([np.stack([a, b, e], 1), np.stack([a, e, c], 1)])
+    f_back = f_front[:, ::-1] + n * n
+    return mesh_from_arrays(np.concatenate([front, back]), np.concatenate([f_front, f_back]), source="two planes")
+
+
+def test_traced_single_scattering_crosses_a_thin_part_lit_from_behind(ctx):
+    # a 1.5 mm slab lit from behind along its normal, seen from the front along it, eta 1: the once-scattered
+    # light is E sigma_s p(0) d exp(-sigma_t d) (every path inside has length d); "flat" has none of it (the
+    # front faces away from the light).  The march's 64 equal steps over 6 mean free paths (0.085 mm here) cut the
+    # slab's far side to a step: 1.9% high measured at 0.5 and 1.5 mm (0.2% low at 4 mm), bound 5%
+    d = 1.5
+    layer = Layer(eta=1.0, thickness=math.inf, g=0.0, **SKIN)
+    stack = LayerStack((layer,))
+    mesh = _two_planes(d)
+    assert np.allclose(mesh.normals[: mesh.n_vertices // 2], [0, 0, 1])
+    lights = Lighting((DirectionalLight([0.0, 0.0, 1.0], 1.0),))  # travelling +z: enters through the back
+    basis = make_basis("box", 20.0, 16)
+    transport = precompute(mesh, lights, basis.edges_mm, eta=1.0, ctx=ctx)
+    cam = Camera([0.0, 0.0, 200.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0], 2.0)
+    out = {}
+    for single in ("traced", "flat"):
+        with Renderer(mesh, transport, lights, size=(16, 16), camera=cam, ctx=ctx, single_scattering=single) as r:
+            terms = material_terms(stack, basis)
+            r.set_vertex_radiance(np.zeros((mesh.n_vertices, 3)), eta=1.0, terms=terms)  # single scattering only
+            out[single] = r.render()[8, 8, :3]
+    sigma_t = np.asarray(layer.sigma_a) + np.asarray(layer.sigma_s_prime)
+    want = np.asarray(layer.sigma_s_prime) / (4.0 * math.pi) * d * np.exp(-sigma_t * d)
+    np.testing.assert_allclose(out["traced"], want, rtol=0.05)
+    assert np.all(out["flat"] == 0.0)

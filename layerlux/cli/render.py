@@ -48,6 +48,10 @@ def register(sub) -> None:
                    help="forward model: auto/exact draw the exact multiple-scattering profile, its exit shape for the "
                         "light's angle and single scattering where the exact model serves the material; diffusion "
                         "the dipole/multipole with a Lambertian exit (default auto)")  # fmt: skip
+    p.add_argument("--single", choices=("traced", "flat"), default="traced",
+                   help="the exact model's single scattering: traced through the body along the view ray, lit "
+                        "through the light's depth map (thin parts and the terminator; directional lights), or the "
+                        "flat half-space's closed form per pixel (default traced)")  # fmt: skip
     add_scene_args(p, exposure_help="PNG exposure multiplier (default: automatic)")
     p.set_defaults(func=run)
 
@@ -164,12 +168,13 @@ def run(args) -> int:
             print(f"display: {display.n_faces} of {mesh.n_faces} triangles drawn ({display.n_vertices} vertices)")
         with Renderer(
             mesh, transport, lighting, size=size, camera=camera, precision=args.precision, display=display,
-            dot_product=args.dot_product, ctx=ctx,
+            dot_product=args.dot_product, single_scattering=args.single, ctx=ctx,
         ) as r:
             t2 = time.perf_counter()
             r.set_material(stack, basis, roughness=args.roughness, model=args.model)
             image = r.render()
-            print(f"model: {r.terms.model}")
+            single = f", single scattering {args.single}" if r.terms.exact else ""
+            print(f"model: {r.terms.model}{single}")
             print(f"frame: {1e3 * (time.perf_counter() - t2):.1f} ms at {w}x{h} (dot product: {r.dot_product})")
     finally:
         ctx.release()
