@@ -64,6 +64,14 @@ def test_png_and_exr_of_the_right_size(tmp_path, small_bunny):
     out = run("render", str(small_bunny), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
               "--cache", str(cache), "--light", "dir:0,-1,-1:2", *FIXED)  # fmt: skip
     assert "loaded from the cache" in out.stdout, out.stdout + out.stderr
+    assert "model: exact (Monte Carlo), single scattering traced" in out.stdout, out.stdout  # the sample is layered
+    assert "--precision" not in out.stdout
+    # the diffusion model by name, and a --precision that the CPU dot product cannot use: said so
+    out = run("render", str(small_bunny), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
+              "--cache", str(cache), "--light", "dir:0,-1,-1:2", "--model", "diffusion", "--precision", "float32",
+              "--dot-product", "cpu", *FIXED)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "model: diffusion" in out.stdout and "--precision float32 has no effect" in out.stdout, out.stdout
     # a display mesh: fewer triangles drawn over the same transports (from the cache)
     out = run("render", str(small_bunny), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
               "--cache", str(cache), "--light", "dir:0,-1,-1:2", "--display-faces", "300", "--dot-product", "compute",

@@ -103,8 +103,9 @@ def add_scene_args(p, *, exposure_help: str, display_default: str = "full") -> N
     )
     p.add_argument("--roughness", type=float, default=0.3, metavar="A", help="GGX roughness of the top surface (default 0.3)")
     p.add_argument("--exposure", type=float, metavar="X", help=exposure_help)
-    p.add_argument("--precision", choices=("float16", "float32"), default="float16",
-                   help="transport storage on the GPU for the compute and vertex-shader dot products (default float16)")
+    p.add_argument("--precision", choices=("float16", "float32"), default=None,
+                   help="transport storage on the GPU for the compute and vertex-shader dot products (default "
+                   "float16; the CPU dot product, the default on a software renderer, is float32 either way)")
     p.add_argument("--dot-product", choices=("auto", "cpu", "compute", "vertex"), default="auto",
                    help="where the per-vertex dot product runs: 'auto' (default) is numpy on the CPU (float32) on a "
                    "software renderer such as llvmpipe and a compute pass on a GPU")

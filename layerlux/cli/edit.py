@@ -109,7 +109,7 @@ def run(args) -> int:
 
     cache = None if args.no_cache else (args.cache or default_cache_dir())
     with EditorApp(
-        mesh, state, size=size, fov_deg=args.fov, precision=args.precision, cache=cache,
+        mesh, state, size=size, fov_deg=args.fov, precision=args.precision or "float16", cache=cache,
         shadows=not args.no_shadows, vsync=not (args.no_vsync or steps is not None), display_faces=budget,
         dot_product=args.dot_product, drag_faces=_drag_budget(drag, budget, mesh), drag_shading=args.drag_shading,
     ) as app:  # fmt: skip

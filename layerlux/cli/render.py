@@ -167,12 +167,15 @@ def run(args) -> int:
             display = display_mesh(mesh, budget, cache=cache)
             print(f"display: {display.n_faces} of {mesh.n_faces} triangles drawn ({display.n_vertices} vertices)")
         with Renderer(
-            mesh, transport, lighting, size=size, camera=camera, precision=args.precision, display=display,
+            mesh, transport, lighting, size=size, camera=camera, precision=args.precision or "float16", display=display,
             dot_product=args.dot_product, single_scattering=args.single, ctx=ctx,
         ) as r:
             t2 = time.perf_counter()
             r.set_material(stack, basis, roughness=args.roughness, model=args.model)
             image = r.render()
+            if args.precision is not None and r.dot_product == "cpu":
+                print(f"  note: --precision {args.precision} has no effect: the dot product runs on the CPU in "
+                      "float32 (--dot-product compute or vertex stores the transports on the GPU)")  # fmt: skip
             single = f", single scattering {args.single}" if r.terms.exact else ""
             print(f"model: {r.terms.model}{single}")
             print(f"frame: {1e3 * (time.perf_counter() - t2):.1f} ms at {w}x{h} (dot product: {r.dot_product})")
