@@ -537,6 +537,52 @@ def single(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.
     scattered at depth z leaves at r = z tan(theta_i)).
     """
     r = np.asarray(r_mm, float)
+    if cone_deg > 0 and not math.isfinite(depth_mm):
+        # a half-space under a cone: Q_1 = a sigma_t^2 F(sigma_t r), F tabulated once per (eta, g, cone)
+        sigma_s = sigma_s_prime / (1.0 - g)
+        sigma_t = sigma_a + sigma_s
+        lt, lf, lo, hi = _single_cone_table(float(eta), float(g), float(cone_deg))
+        rho = sigma_t * r
+        out = np.zeros(r.size)
+        live = (rho > 0) & (rho < hi)
+        with np.errstate(divide="ignore"):
+            lr = np.log(np.where(live, rho, 1.0))
+        # below the table's first radius every node's exponential is 1: F falls as 1 / rho
+        f = np.where(lr < lt[0], lf[0] - (lr - lt[0]), np.interp(lr, lt, lf))
+        out[live] = (sigma_s / sigma_t) * sigma_t**2 * np.exp(f[live])
+        return out
+    return _single_nodes(sigma_a, sigma_s_prime, eta, g, r, view_deg, cone_deg, depth_mm)
+
+
+#: points of the cone-averaged single-scattering table (linear interpolation of ln F in ln rho)
+_SINGLE_TABLE_POINTS = 4000
+
+
+@lru_cache(maxsize=32)
+def _single_cone_table(eta: float, g: float, cone_deg: float) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """(ln rho nodes, ln F, rho_lo, rho_hi): F(rho) = Q_1 / (a sigma_t^2) of a half-space under a cone, tabulated.
+
+    Single scattering of a half-space depends on sigma_t only through rho = sigma_t r and on the albedo only as
+    a factor, so one table per (eta, g, cone) serves every material of a fit.
+    """
+    x, w = _GL_MU
+    sin_o = np.sqrt(x * math.sin(math.radians(cone_deg)) ** 2)
+    mu_i = np.sqrt(1.0 - (sin_o / eta) ** 2)
+    rate = (1.0 + 1.0 / mu_i) / ((sin_o / eta) / mu_i)
+    hi = 740.0 / float(rate.min())
+    # log-spaced nodes (near the beam F ~ 1 / rho) merged with evenly spaced ones (far out ln F bends as -rate rho)
+    rho = np.union1d(np.geomspace(1e-7, hi, _SINGLE_TABLE_POINTS), np.linspace(0.0, hi, _SINGLE_TABLE_POINTS)[1:])
+    lt = np.log(rho)
+    # a = 1, sigma_t = 1: F itself
+    f = _single_nodes(0.0, 1.0 - g, eta, g, rho, 0.0, cone_deg, math.inf)
+    with np.errstate(divide="ignore"):
+        lf = np.log(np.maximum(f, 1e-300))
+    return lt, lf, float(rho[0]), hi
+
+
+def _single_nodes(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r: np.ndarray, view_deg: float,
+                  cone_deg: float, depth_mm: float) -> np.ndarray:  # fmt: skip
+    """:func:`single` by its quadrature nodes (every view, cone and depth)."""
     if cone_deg > 0:
         x, w = _GL_MU
         sin_o = np.sqrt(x * math.sin(math.radians(cone_deg)) ** 2)  # nodes in sin^2(theta) over the cone

@@ -198,3 +198,18 @@ def test_radiance_peak_only_on_the_normal():
     # at view 0 nothing of single scattering is left at r > 0; at 10 degrees it is there and the peak is not
     assert np.all(exact.single(0.5, 0.5, 1.3, 0.0, np.array([0.01, 0.5]), 0.0) == 0)
     assert np.all(exact.single(0.5, 0.5, 1.3, 0.0, np.array([0.01, 0.5]), 10.0) > 0)
+
+
+def test_tabulated_cone_single_scattering_is_the_quadrature():
+    # single(..., cone_deg) of a half-space interpolates F(rho) = Q_1 / (a sigma_t^2), tabulated once per
+    # (eta, g, cone): against the quadrature itself within 1.1e-4 relative (measured over a' 0.05-0.999,
+    # eta 1-2, g 0/0.8, cones 5-30 deg, r 1e-6-200 mm); bound 3e-4.  A top layer (finite depth) keeps the nodes
+    r = np.concatenate([[0.0], np.geomspace(1e-6, 200.0, 800)])
+    for ap, eta, g, cone in ((0.05, 1.0, 0.0, 15.0), (0.9, 1.5, 0.8, 30.0), (0.999, 2.0, 0.0, 5.0)):
+        sa = (1.0 - ap) / ap
+        fast = exact.single(sa, 1.0, eta, g, r, 0.0, cone)
+        slow = exact._single_nodes(sa, 1.0, eta, g, r, 0.0, cone, math.inf)
+        live = slow > 1e-250
+        assert fast[0] == 0.0 and np.all(np.abs(fast[live] / slow[live] - 1.0) < 3e-4), (ap, eta, g, cone)
+    assert np.array_equal(exact.single(0.1, 1.0, 1.4, 0.0, r, 0.0, 15.0, depth_mm=0.3),
+                          exact._single_nodes(0.1, 1.0, 1.4, 0.0, r, 0.0, 15.0, 0.3))
