@@ -234,9 +234,10 @@ class HalfspaceTable:
         _, w = self.tail_weights(gi, ei, a)
         return mass + (w @ P) * float(self.tail_ang[gi, ei] @ q)
 
-    def tail_density(self, gi: int, ei: int, a: float, x: np.ndarray) -> np.ndarray:
-        """The tail's exit density per unit reduced area at radii x (no angular factor), (n,), for one albedo."""
-        n, w = self.tail_weights(gi, ei, float(a))
+    def tail_density(self, gi: int, ei: int, a, x: np.ndarray) -> np.ndarray:
+        """The tail's exit density per unit reduced area at radii x (no angular factor), (n,) for one albedo,
+        (C, n) for an array of C."""
+        n, w = self.tail_weights(gi, ei, np.asarray(a, float))
         kap = self.tail_kappa[gi, ei]
         var = kap * n
         return (w / (np.pi * var)) @ np.exp(-(x[None, :] ** 2) / var[:, None])
@@ -483,21 +484,24 @@ def multiple(sigma_a, sigma_s_prime, eta: float, g: float, r_mm: np.ndarray, vie
             slope = slope + we * si
         yo = _interp_log(t, y, lx, np.clip(slope, -1.5, 0.0))
         beyond = lx > t[-1]
-        for c in np.nonzero(beyond.any(axis=1))[0]:
-            # beyond the table only the diffusion asymptote is left: evaluated on 64 radii across the span
-            # asked for and interpolated in log-log (its log is smooth there: a mixture of Gaussians in x)
-            lt_req = lx[c, beyond[c]]
-            lt_grid = np.linspace(lt_req.min(), lt_req.max(), 64) if lt_req.size > 64 else lt_req
+        chans = np.nonzero(beyond.any(axis=1))[0]
+        if chans.size:
+            # beyond the table only the diffusion asymptote is left: evaluated on one grid of 64 radii (per
+            # channel when there are few of them) across the span asked for, every channel and index node at
+            # once, and interpolated in log-log (its log is smooth there: a mixture of Gaussians in x)
+            lt_all = lx[beyond]
+            lt_grid = np.linspace(lt_all.min(), lt_all.max(), 64) if lt_all.size > 64 else np.unique(lt_all)
             lt = 0.0
             for ei, we in zip(eidx, ew):
-                dens = tab.tail_density(gi, ei, a_g[c], np.exp(lt_grid)) * float(tab.tail_ang[gi, ei] @ q)
+                dens = tab.tail_density(gi, ei, a_g[chans], np.exp(lt_grid)) * float(tab.tail_ang[gi, ei] @ q)
                 with np.errstate(divide="ignore", invalid="ignore"):
-                    lt = lt + we * np.log(np.maximum(dens, 0.0))
-            if lt_req.size > 64:
-                fin = np.isfinite(lt)
-                lt = np.interp(lt_req, lt_grid[fin], lt[fin]) if fin.sum() >= 2 else np.full(lt_req.size, -np.inf)
-                lt[lt_req > lt_grid[fin].max(initial=-np.inf)] = -np.inf
-            yo[c, beyond[c]] = lt
+                    lt = lt + we * np.log(np.maximum(dens, 0.0))  # (len(chans), grid)
+            for k, c in enumerate(chans):
+                fin = np.isfinite(lt[k])
+                req = lx[c, beyond[c]]
+                v = np.interp(req, lt_grid[fin], lt[k][fin]) if fin.sum() >= 2 else np.full(req.size, -np.inf)
+                v[req > lt_grid[fin].max(initial=-np.inf)] = -np.inf
+                yo[c, beyond[c]] = v
         zero |= ~np.isfinite(yo)
         # density per unit area in r: (sigma_t' c_g)^2 times that per unit reduced area
         logs += wg * (np.where(np.isfinite(yo), yo, 0.0) + 2.0 * np.log(st_p * c_g)[:, None])
