@@ -419,13 +419,6 @@ def _hermite_rows(t0, h, y, to, low_slope):
     return out
 
 
-def _node_log_profile(tab: HalfspaceTable, gi: int, ei: int, a_g, key, q: np.ndarray):
-    """(ln x centres, ln f per unit reduced area (C, X), low-end log slopes (C,)) at one node, for C albedos."""
-    mass = np.atleast_2d(tab.bin_mass(gi, ei, a_g, q, key))
-    t, y = _bins_to_points(mass, tab.x_edges, tab.dln_x)
-    return t, y, np.array([_low_slope(t, row) for row in y])
-
-
 def _low_slope(t: np.ndarray, y: np.ndarray) -> float:
     """Log-log slope of a profile's lowest bins: the first _LOW_FIT finite of its first _LOW_FIT + 2 (0 if < 2)."""
     fin = np.nonzero(np.isfinite(y[: _LOW_FIT + 2]))[0][:_LOW_FIT]
@@ -475,13 +468,15 @@ def multiple(sigma_a, sigma_s_prime, eta: float, g: float, r_mm: np.ndarray, vie
         # low-order scattering's r^-1 rise towards the entry point has no finite value at r = 0
         lx = np.log(np.maximum(u * c_g[:, None], 0.1 * float(tab.x_edges[1])))
         # combine the index nodes on the bins' centres (shared by every index at this g), then interpolate once
+        # (the bins' masses of every index node go through _bins_to_points together)
+        masses = np.stack([np.atleast_2d(tab.bin_mass(gi, ei, a_g, q, key)) for ei in eidx])  # (E', C, X)
+        t, ys = _bins_to_points(masses, tab.x_edges, tab.dln_x)
         y = 0.0
         slope = 0.0
-        for ei, we in zip(eidx, ew):
-            t, yi, si = _node_log_profile(tab, gi, ei, a_g, key, q)
+        for k, we in enumerate(ew):
             with np.errstate(invalid="ignore"):
-                y = y + we * yi
-            slope = slope + we * si
+                y = y + we * ys[k]
+            slope = slope + we * np.array([_low_slope(t, row) for row in ys[k]])
         yo = _interp_log(t, y, lx, np.clip(slope, -1.5, 0.0))
         beyond = lx > t[-1]
         chans = np.nonzero(beyond.any(axis=1))[0]
