@@ -159,6 +159,7 @@ def material_terms(stack, basis, *, model: str = "auto", r_mm=None) -> MaterialT
             a, g, depth, st = _single_params(top, math.inf if top.semi_infinite else float(top.thickness))
             return MaterialTerms(basis.cell_values(basis.project(r, R)), eta_top, "exact (Monte Carlo)", K, mu_in,
                                  a, g, depth, st)  # fmt: skip
-    used = _model.models_used(stack, "diffusion")[0][0]
+    # what served (with the reason when the exact model was asked for and could not serve)
+    used = _model.models_used(stack, model)[0][0] if model != "diffusion" else "diffusion"
     R = _model.reflectance(stack, r, model="diffusion")
     return MaterialTerms(basis.cell_values(basis.project(r, R)), eta_top, used)

@@ -1,5 +1,6 @@
 """`layerlux render` through a subprocess: PNG and EXR outputs, bad input."""
 
+import json
 import subprocess
 import sys
 
@@ -105,6 +106,22 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, word):
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and word in lines[0] and "Traceback" not in out.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("field, value", [("sigma_a", 1e300), ("sigma_s_prime", 1e300), ("eta", 1e6)])
+def test_a_material_with_no_profile_to_render_is_named(tmp_path, field, value):
+    # numerically extreme but valid coefficients: the profile has no extent, so the basis has no radius;
+    # the error names the material and its coefficients (it used to say only "r_max_mm must be > 0")
+    layer = {"name": "odd", "sigma_a": [0.01] * 3, "sigma_s_prime": [1.0] * 3, "eta": 1.4, "g": 0.0,
+             "thickness_mm": None}  # fmt: skip
+    layer[field] = value if field == "eta" else [value] * 3
+    mat = tmp_path / "m.json"
+    mat.write_text(json.dumps({"format": "layerlux.material/1", "layers": [layer]}))
+    out = run("render", str(BUNNY), "--material", str(mat), "--out", str(tmp_path / "x.png"), "--size", "32x24",
+              *FAST)  # fmt: skip
+    assert out.returncode == 2 and not (tmp_path / "x.png").exists(), out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "material odd" in lines[0] and "Traceback" not in out.stderr, out.stderr
 
 
 def test_corrupted_cache_is_one_line(tmp_path):

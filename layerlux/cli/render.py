@@ -135,7 +135,17 @@ def run(args) -> int:
     lighting = Lighting(tuple(lights), environment, env_samples=args.env_samples)
 
     # -- basis and transports ------------------------------------------------------------------
-    r_max = args.r_max if args.r_max is not None else choose_r_max(stack, 0.999, mesh.diameter_mm)
+    if args.r_max is not None:
+        r_max = args.r_max
+    else:
+        with np.errstate(all="ignore"):
+            r_max = choose_r_max(stack, 0.999, mesh.diameter_mm)
+        if not (np.isfinite(r_max) and r_max > 0):
+            layers = "; ".join(f"{lay.name or i}: sigma_a {_fmt(lay.sigma_a, 3)}, sigma_s' {_fmt(lay.sigma_s_prime, 3)}, "
+                               f"eta {lay.eta:g}" for i, lay in enumerate(stack.layers))  # fmt: skip
+            raise ValueError(f"material {stack.label}: its profile has no radius holding 99.9% of the reflected "
+                             f"light (got {r_max!r} mm), so nothing can be rendered; check its coefficients "
+                             f"({layers}) or give --r-max")  # fmt: skip
     basis = make_basis(args.basis_kind, r_max, args.basis)
     eta = stack.layers[0].eta
     print(f"material: {stack.label}; basis: {args.basis} {args.basis_kind} functions on [0, {r_max:.4g}] mm")
