@@ -17,6 +17,9 @@ The seed paper's sec. 7 as a pipeline of one module per step:
   renderer draws of a material, from one forward model (the exact
   multiple-scattering profile, its exit shape for the light's angle, single
   scattering; or the diffusion model, the fast mode).
+* :mod:`~layerlux.render.shift` -- the oblique-incidence shift of multiple
+  scattering along the light's travel (Wang & Jacques 1995), as a sparse
+  directional-derivative operator over the mesh.
 * :mod:`~layerlux.render.renderer` -- :class:`Renderer`: the dot product of
   the transports with the material's cell values, the exit term (exact or
   Fresnel-Lambertian), single scattering per pixel and a GGX specular,

@@ -23,6 +23,10 @@ The radiance leaving a surface point x towards the camera (w_o) is split as
   exit at normal incidence is used for every mu_i (there is no oblique
   Monte Carlo of stacks yet).  The diffusion model has no K: its exit is the
   Fresnel transmittance times a Lambertian 1/pi, as before.
+* the oblique-incidence shift: light entering at alpha_t diffuses from a
+  point sin(alpha_t) / sigma_t' further along its travel (Wang & Jacques
+  1995); the per-vertex multiple scattering is moved by that much
+  (:mod:`layerlux.render.shift`, one sparse product per edit).
 * ``L_1``: single scattering of the top layer in closed form (Hanrahan &
   Krueger 1993, :func:`layerlux.profiles.incidence.single_radiance`) per
   pixel and per light, with the shadow-map visibility, for directional and
@@ -63,6 +67,8 @@ class MaterialTerms:
     g : the top layer's Henyey-Greenstein g
     single_depth : (3,) optical depth sigma_t d of the top layer (inf for a half-space)
     single_sigma_t : (3,) extinction sigma_t of the top layer, mm^-1 (the traced single scattering's)
+    shift_mm : (3,) 1 / sigma_t' of the top layer, mm: the oblique-incidence shift per unit sin(alpha_t)
+        (:mod:`layerlux.render.shift`; 0: none, the diffusion model's terms)
     """
 
     values: np.ndarray
@@ -74,6 +80,7 @@ class MaterialTerms:
     g: float = 0.0
     single_depth: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
     single_sigma_t: np.ndarray = field(default_factory=lambda: np.ones(3))
+    shift_mm: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @property
     def exact(self) -> bool:
@@ -115,6 +122,11 @@ def _exit_table_layered(stack) -> tuple[np.ndarray, np.ndarray]:
     return np.repeat(K[:, None, :], 2, axis=1), np.array([0.0, 1.0])
 
 
+def _shift(layer) -> np.ndarray:
+    """1 / sigma_t' of a layer, mm: the oblique-incidence shift per unit sin(alpha_t) (Wang & Jacques 1995)."""
+    return 1.0 / (np.asarray(layer.sigma_a, float) + np.asarray(layer.sigma_s_prime, float))
+
+
 def _single_params(layer, depth_mm: float) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
     sigma_s = np.asarray(layer.sigma_s_prime, float) / (1.0 - layer.g)
     st = np.asarray(layer.sigma_a, float) + sigma_s
@@ -148,7 +160,7 @@ def material_terms(stack, basis, *, model: str = "auto", r_mm=None) -> MaterialT
             K, mu_in = _exit_table_halfspace(layer, eta)
             a, g, depth, st = _single_params(layer, math.inf)
             return MaterialTerms(basis.cell_values(basis.project(r, R)), eta_top, "exact (tables)", K, mu_in, a, g,
-                                 depth, st)  # fmt: skip
+                                 depth, st, _shift(layer))  # fmt: skip
         if ex is not None:
             from layerlux.profiles import layered_mc
 
@@ -158,7 +170,7 @@ def material_terms(stack, basis, *, model: str = "auto", r_mm=None) -> MaterialT
             top = eff.layers[0]
             a, g, depth, st = _single_params(top, math.inf if top.semi_infinite else float(top.thickness))
             return MaterialTerms(basis.cell_values(basis.project(r, R)), eta_top, "exact (Monte Carlo)", K, mu_in,
-                                 a, g, depth, st)  # fmt: skip
+                                 a, g, depth, st, _shift(top))  # fmt: skip
     # what served (with the reason when the exact model was asked for and could not serve)
     used = _model.models_used(stack, model)[0][0] if model != "diffusion" else "diffusion"
     R = _model.reflectance(stack, r, model="diffusion")

@@ -31,6 +31,10 @@ pixel the fragment shader
   vertex's irradiance-weighted incidence, interpolated) and seen at mu_o
   (:mod:`layerlux.profiles.incidence`), a (exit cosine x entering cosine)
   texture per material: Fresnel, refraction and 1/eta^2 included;
+* moves the per-vertex multiple scattering by the oblique-incidence shift
+  sin(alpha_t) / sigma_t' along the light's travel (Wang & Jacques 1995;
+  :mod:`layerlux.render.shift`: one sparse product per edit, on the CPU
+  after the "compute" pass, not in the "vertex" path);
 * adds the top layer's single scattering per light: marched along the
   refracted view ray through the body with the light's depth map giving the
   path the light took inside ("traced", directional lights), or the flat
@@ -563,6 +567,12 @@ class Renderer:
         directional light's depth map (light crossing thin parts and the
         terminator included; point lights use "flat"); "flat": the flat
         half-space's closed form at each pixel with its shadow visibility.
+    oblique_shift : bool
+        With the exact terms, move the per-vertex multiple scattering by the
+        oblique-incidence shift sin(alpha_t) / sigma_t' along the light's
+        travel (:mod:`layerlux.render.shift`; Wang & Jacques 1995).  Applied
+        by the "cpu" and "compute" dot products (after the compute pass, on
+        the CPU), not by "vertex".
     surface_reflection : bool
         False leaves out the top layer's specular reflection (of the lights and
         the environment): the light that went through the material only.
@@ -592,6 +602,7 @@ class Renderer:
         display=None,
         surface_reflection: bool = True,
         single_scattering: str = "flat",
+        oblique_shift: bool = True,
         ctx=None,
     ):
         import moderngl
@@ -627,6 +638,9 @@ class Renderer:
         if single_scattering not in ("traced", "flat"):
             raise ValueError(f"single_scattering must be 'traced' or 'flat', got {single_scattering!r}")
         self.single_scattering = single_scattering
+        self.oblique_shift = bool(oblique_shift)
+        self._shift_D = None
+        self._shift_mm = None
         self.camera = camera if camera is not None else Camera.auto(mesh, w / h)
         self.eta = 1.0
         self.roughness = 0.3
@@ -731,6 +745,7 @@ class Renderer:
             vis[:] = np.asarray(t.visibility)[rows]
         buffer(6, vis)
 
+        self._shift_vis = np.asarray(t.visibility)[rows]  # the shift operator is built on first use (_shift_operator)
         # the entering cosine of the lights at each vertex: the exact exit's incidence (render/material.py)
         mu = incidence_cosines(mesh, self.lighting, t.visibility, t.irradiance, t.eta)[rows]
         self.incidence = mu
@@ -843,11 +858,15 @@ class Renderer:
         layer's index ``eta`` and the GGX roughness (default: unchanged, 0.3 at
         first), drawn with the diffusion model's exit (Fresnel times a
         Lambertian) and no single scattering; :meth:`set_terms` draws the exact terms."""
+        self._shift_mm = None
         self._upload_values(values, eta, roughness)
         self.terms = MaterialTerms(np.asarray(values, float), float(eta), "diffusion (cell values given)")
 
     def set_terms(self, terms: MaterialTerms, *, roughness: float | None = None) -> None:
         """Upload a material's terms (:func:`~layerlux.render.material.material_terms`)."""
+        shift = np.asarray(terms.shift_mm, float)
+        wanted = terms.exact and np.any(shift > 0) and self._shift_operator() is not None
+        self._shift_mm = shift if wanted else None
         self._upload_values(terms.values, terms.eta, roughness)
         if terms.exact:
             K = np.asarray(terms.exit, np.float32)  # (3, U, O)
@@ -909,9 +928,25 @@ class Renderer:
         rad = np.zeros((self._drawn.n_vertices, 4), np.float32)
         # einsum's own single-threaded loop, not BLAS: next to llvmpipe's threads on few cores,
         # OpenBLAS's threaded sgemv measured 30x slower (8 ms per call against 0.25 ms alone)
-        rad[:, :3] = np.einsum("cnj,cj->nc", self._cpu_cells, coef)
+        rad[:, :3] = self._shifted(np.einsum("cnj,cj->nc", self._cpu_cells, coef))
         np.maximum(rad, 0.0, out=rad)
         self.buffers[2].write(rad.tobytes())
+
+    def _shift_operator(self):
+        """The oblique-incidence shift's directional derivative D over the drawn vertices (None: no shift)."""
+        if self._shift_D is None and self.oblique_shift and self.lighting.lights:
+            from .shift import directional_derivative, travel_along_surface
+
+            travel = travel_along_surface(self._drawn, self.lighting, self._shift_vis, self.transport.eta)
+            self._shift_D = directional_derivative(self._drawn, travel)
+        return self._shift_D
+
+    def _shifted(self, rad: np.ndarray) -> np.ndarray:
+        """The per-vertex radiance (n, 3) moved by the oblique-incidence shift of the current terms (if any)."""
+        if self._shift_mm is None:
+            return rad
+        out = rad - (self._shift_D @ rad) * self._shift_mm[None, :].astype(rad.dtype)
+        return np.maximum(out, 0.0).astype(rad.dtype)
 
     def set_vertex_radiance(self, radiance, *, eta: float, roughness: float | None = None,
                             terms: MaterialTerms | None = None) -> None:  # fmt: skip
@@ -934,7 +969,7 @@ class Renderer:
 
             self.set_terms(replace(terms, values=zero, eta=float(eta)), roughness=roughness)
         data = np.zeros((self._drawn.n_vertices, 4), np.float32)
-        data[:, :3] = L[self._rows]
+        data[:, :3] = self._shifted(L[self._rows])  # (with terms: the same shift as the dot product's)
         self.buffers[2].write(data.tobytes())
         self._direct = True
 
@@ -984,6 +1019,10 @@ class Renderer:
         if self.dot_prog is not None and not self._direct and self._dot_stale:
             self.dot_prog.run((self._drawn.n_vertices + 63) // 64)
             self.ctx.memory_barrier(moderngl.SHADER_STORAGE_BARRIER_BIT)
+            if self._shift_mm is not None:  # the shift needs the neighbours' radiance: a CPU pass
+                rad = np.frombuffer(self.buffers[2].read(), dtype=np.float32).reshape(-1, 4).copy()
+                rad[:, :3] = self._shifted(rad[:, :3])
+                self.buffers[2].write(rad.tobytes())
             self._dot_stale = False
         w, h = self.size
         framebuffer.use()

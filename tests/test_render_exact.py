@@ -130,3 +130,20 @@ def test_traced_single_scattering_crosses_a_thin_part_lit_from_behind(ctx):
     want = np.asarray(layer.sigma_s_prime) / (4.0 * math.pi) * d * np.exp(-sigma_t * d)
     np.testing.assert_allclose(out["traced"], want, rtol=0.05)
     assert np.all(out["flat"] == 0.0)
+
+
+@pytest.mark.parametrize("eta", [1.0, 1.4])
+def test_oblique_shift_operator_on_a_plane(eta):
+    # the light's travel along the plane is sin(theta_i) / eta (Snell) along +x; the least-squares directional
+    # derivative is exact on a linear field: D (a x + b y) = a |t| (float64 rounding only)
+    from layerlux.render.shift import directional_derivative, travel_along_surface
+
+    mesh = _plane(10.0, 21)
+    th = math.radians(THETA_I)
+    lights = Lighting((DirectionalLight([math.sin(th), 0.0, -math.cos(th)], 1.0),))
+    t = travel_along_surface(mesh, lights, np.ones((mesh.n_vertices, 1)), eta)
+    assert np.allclose(t, [math.sin(th) / eta, 0.0, 0.0], atol=1e-12)
+    D = directional_derivative(mesh, t)
+    f = 0.7 * mesh.positions_mm[:, 0] - 0.2 * mesh.positions_mm[:, 1]
+    assert np.allclose(D @ f, 0.7 * math.sin(th) / eta, atol=1e-9)
+    assert np.allclose(D @ np.ones(mesh.n_vertices), 0.0, atol=1e-12)  # a uniform field does not move

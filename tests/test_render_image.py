@@ -46,6 +46,7 @@ DATA = REPO / "tests" / "data" / "render"
 STACK = LayerStack.from_json(REPO / "sample_data" / "two_layer.json")
 LIGHTS = Lighting((DirectionalLight([0.3, -1.0, -0.5], 1.0), PointLight([40.0, 40.0, 60.0], 2000.0)))
 SIZE = (80, 60)
+HALF = LayerStack((LayerStack.preset("skin1").layers[0].replace(eta=STACK.layers[0].eta),), name="skin1 at eta 1.5")
 
 
 @pytest.fixture(scope="module")
@@ -68,10 +69,10 @@ def scene(ctx):
     return mesh, basis, transport, camera
 
 
-def _render(scene, ctx, stack=STACK, **kw):
+def _render(scene, ctx, stack=STACK, model="auto", **kw):
     mesh, basis, transport, camera = scene
     with Renderer(mesh, transport, LIGHTS, size=SIZE, camera=camera, ctx=ctx, **kw) as r:
-        r.set_material(stack, basis, roughness=0.3)
+        r.set_material(stack, basis, roughness=0.3, model=model)
         return r.render(), r.vertex_radiance() if r.dot_product != "vertex" else None
 
 
@@ -97,6 +98,11 @@ def _compare(image, name, tmp_path):
 
 
 def test_renders_match_the_stored_references(scene, ctx, tmp_path):
+    # the layered sample is served by the Monte Carlo, whose cache may hold runs other tests made (each
+    # within its noise of the others): start from an empty one, as the references were made
+    from layerlux.profiles import layered_mc
+
+    layered_mc.CACHE.clear()
     image, _ = _render(scene, ctx)
     assert image.shape == (SIZE[1], SIZE[0], 4) and 0.1 < np.mean(image[..., 3]) < 0.9
     _compare(image, "bunny_two_layer", tmp_path)
@@ -105,23 +111,37 @@ def test_renders_match_the_stored_references(scene, ctx, tmp_path):
 
 
 def test_compute_and_vertex_paths_agree_and_match_numpy(scene, ctx):
+    # the dot product itself (without the oblique-incidence shift, which the vertex path does not apply); a
+    # half-space at the transports' index (the tables: the same numbers on every call)
     mesh, basis, transport, _ = scene
-    a, rad = _render(scene, ctx, dot_product="compute", precision="float32")
-    b, _ = _render(scene, ctx, dot_product="vertex", precision="float32")
-    c, rad_cpu = _render(scene, ctx, dot_product="cpu")
+    a, rad = _render(scene, ctx, stack=HALF, dot_product="compute", precision="float32", oblique_shift=False)
+    b, _ = _render(scene, ctx, stack=HALF, dot_product="vertex", precision="float32", oblique_shift=False)
+    c, rad_cpu = _render(scene, ctx, stack=HALF, dot_product="cpu", oblique_shift=False)
     assert np.allclose(a, b, rtol=1e-5, atol=1e-7 * a.max())
     # the CPU path sums the same float32 products in another order (and is closer to the
     # float64 sum); per vertex they differ by ~1e-7 relative, per pixel by up to ~4e-5
     # where a dim pixel interpolates a few such vertices: bound 1e-4
     assert np.allclose(c, a, rtol=1e-4, atol=1e-6 * a[..., :3].max())
     # the per-vertex radiance is (1/pi) sum_j v_j T_j (numpy, float64)
-    want = transport.exitance(material_terms(STACK, basis).values) / np.pi
+    want = transport.exitance(material_terms(HALF, basis).values) / np.pi
     assert np.allclose(rad, want, rtol=1e-5, atol=1e-6 * want.max())
     assert np.allclose(rad_cpu, want, rtol=1e-5, atol=1e-6 * want.max())
     # float16 storage: scaled per cell, so ~1e-4 relative
-    h, rad16 = _render(scene, ctx, precision="float16")
+    h, rad16 = _render(scene, ctx, stack=HALF, precision="float16", oblique_shift=False)
     assert np.max(np.abs(rad16 - want)) < 3e-4 * want.max()
     assert np.max(np.abs(h - a)) < 3e-4 * a.max()
+    # with the shift: the compute pass and the CPU give the same shifted radiance, f - Delta (t . grad f)
+    with Renderer(mesh, transport, LIGHTS, size=SIZE, ctx=ctx, dot_product="compute", precision="float32") as r:
+        terms = material_terms(HALF, basis)
+        r.set_terms(terms)
+        r.render()
+        shifted = r.vertex_radiance()
+        D = r._shift_D
+    _, shifted_cpu = _render(scene, ctx, stack=HALF, dot_product="cpu")
+    expect = np.maximum(want - (D @ want) * np.asarray(terms.shift_mm)[None, :], 0.0)
+    assert np.allclose(shifted, expect, rtol=1e-4, atol=1e-6 * want.max())
+    assert np.allclose(shifted_cpu, expect, rtol=1e-4, atol=1e-6 * want.max())
+    assert np.max(np.abs(shifted - want)) > 1e-3 * want.max()  # the shift is really applied
 
 
 def test_basis_render_against_the_exact_profile_render(scene, ctx):
@@ -287,10 +307,14 @@ def test_display_mesh_keeps_the_vertex_radiance_and_approximates_the_image(scene
     # every display vertex is a mesh vertex, exactly (the decimation keeps end points)
     assert np.array_equal(disp.mesh.positions_mm, mesh.positions_mm[disp.vertex_index])
     assert disp.mesh.closed == mesh.closed
-    full, rad = _render(scene, ctx, precision="float32", dot_product="compute")
-    small, rad_d = _render(scene, ctx, precision="float32", dot_product="compute", display=disp)
-    # the radiance at the kept vertices is the full mesh's (the same float32 sums)
+    # the radiance at the kept vertices is the full mesh's (the same float32 sums); the oblique-incidence
+    # shift, a gradient over each drawn mesh's own vertices, is compared in the images below
+    # (the diffusion model: the layered Monte Carlo's cache may change runs between two calls)
+    _, rad = _render(scene, ctx, precision="float32", dot_product="compute", model="diffusion")
+    _, rad_d = _render(scene, ctx, precision="float32", dot_product="compute", display=disp, model="diffusion")
     assert np.allclose(rad_d, rad[disp.vertex_index], rtol=1e-6, atol=1e-9 * rad.max())
+    full, _ = _render(scene, ctx, precision="float32", dot_product="compute")
+    small, _ = _render(scene, ctx, precision="float32", dot_product="compute", display=disp)
 
     def image_error(img):
         both = (full[..., 3] > 0) & (img[..., 3] > 0)
