@@ -191,6 +191,34 @@ def test_editor_frame_matches_the_offline_renderer(display, sphere_ply, tmp_path
     np.testing.assert_allclose(ed, ref, rtol=1e-6, atol=1e-7 * float(ref[..., :3].max()))
 
 
+def test_editor_with_the_exact_model_matches_the_offline_renderer(display, sphere_ply, tmp_path):
+    """--model auto draws what layerlux render draws (a half-space: the tables, deterministic)."""
+    from layerlux.editor.app import default_lighting
+    from layerlux.profiles import LayerStack
+    from layerlux.render import Renderer, load_mesh, precompute, read_exr
+
+    (tmp_path / "s.json").write_text(json.dumps([{"exr": "ed.exr"}]))
+    r = _edit([sphere_ply, "--script", "s.json", "--no-cache", "--preset", "skin1", "--model", "auto", *ARGS],
+              env=display.env(), cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    mesh = load_mesh(sphere_ply)
+    state = st.EditorState(stack=LayerStack.preset("skin1"))
+    target, dist = st.Orbit.framing(mesh, SIZE[0] / SIZE[1])
+    camera = state.orbit.camera(target, dist)
+    lighting = default_lighting(camera)
+    basis = state.basis.__class__("box", 16).resolve(state.stack, mesh.diameter_mm)
+    transport = precompute(mesh, lighting, basis.edges_mm, eta=state.eta)
+    with Renderer(mesh, transport, lighting, size=SIZE, camera=camera) as ren:
+        ren.set_material(state.stack, basis, roughness=state.roughness)
+        assert ren.terms.model == "exact (tables)"
+        ref = ren.render()
+        ren.set_material(state.stack, basis, roughness=state.roughness, model="diffusion")
+        fast = ren.render()
+    ed = read_exr(tmp_path / "ed.exr")
+    np.testing.assert_allclose(ed, ref, rtol=1e-5, atol=1e-6 * float(ref[..., :3].max()))
+    assert np.max(np.abs(ed - fast)) > 0.01 * float(ref[..., :3].max())  # not the diffusion picture
+
+
 def test_bad_script_fails_before_any_window(sphere_ply, tmp_path):
     steps = [{"screenshot": "a.png"}, {"set": {"layer": 0, "param": "sigma_s_prime", "value": -1}}]
     (tmp_path / "bad.json").write_text(json.dumps(steps))

@@ -42,6 +42,9 @@ def register(sub) -> None:
     p.add_argument("--drag-faces", default="auto", metavar="auto|off|N",
                    help="triangles drawn while a slider or the view is being dragged (default auto: a quarter of "
                    "those drawn at rest); the picture at rest, screenshots and EXRs use the usual ones")
+    p.add_argument("--model", choices=("diffusion", "auto", "exact"), default="diffusion",
+                   help="forward model of each edit: diffusion (default; fast) or the exact terms layerlux render "
+                        "draws (auto/exact: seconds per new layer geometry, then ~0.1-0.3 s per edit)")  # fmt: skip
     p.add_argument("--drag-shading", choices=("vertex", "pixel"), default="vertex",
                    help="while dragging, shade the surface (Fresnel, highlights, reflections) at the vertices, "
                    "interpolated (default: cheaper on a software renderer), or per pixel as at rest")
@@ -112,6 +115,7 @@ def run(args) -> int:
         mesh, state, size=size, fov_deg=args.fov, precision=args.precision or "float16", cache=cache,
         shadows=not args.no_shadows, vsync=not (args.no_vsync or steps is not None), display_faces=budget,
         dot_product=args.dot_product, drag_faces=_drag_budget(drag, budget, mesh), drag_shading=args.drag_shading,
+        model=args.model,
     ) as app:  # fmt: skip
         if steps is None:
             app.run()

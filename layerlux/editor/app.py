@@ -166,6 +166,10 @@ class EditorApp:
         even coarser display mesh of at most this many triangles, and the
         usual one as soon as the changes stop.  Screenshots and EXRs always
         come from the usual one.  None (the default): no coarser mesh.
+    model : {"diffusion", "auto", "exact"}
+        The forward model each edit is drawn with (:class:`~layerlux.editor.state.EditPath`):
+        diffusion (the default, a millisecond per edit) or the exact terms
+        of ``layerlux render`` (a layered stack's Monte Carlo per new geometry).
     drag_shading : {"vertex", "pixel"}
         How the drag mesh's frames shade the surface (the exit Fresnel term,
         the specular highlights, the environment's reflection): at its
@@ -190,8 +194,14 @@ class EditorApp:
         dot_product: str = "auto",
         drag_faces: int | None = None,
         drag_shading: str = "vertex",
+        model: str = "diffusion",
     ):
         import moderngl
+
+        from layerlux.render.material import _check_model
+
+        _check_model(model)
+        self.model = model
 
         self._mgl = moderngl
         mglw, imgui, implot, ImguiRenderer, window_cls = _import_window_libs()
@@ -427,7 +437,7 @@ class EditorApp:
         self._shown = None
         self._uploaded = {}
         self.basis = job.tag
-        self.edit_path = st.EditPath(self.basis)
+        self.edit_path = st.EditPath(self.basis, model=self.model)
         self._material_dirty = True
         self._scene_dirty = True
         what = {"hit": "from the cache", "miss": "computed", "stale": "recomputed (cache was stale)", "off": "computed"}
