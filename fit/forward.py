@@ -228,20 +228,38 @@ class ForwardModel:
         return (f"diffusion ({self.radiance_model} radiance, {self.layer_model} layers, {self.source} source)"
                 + (f"; {used}" if used != "diffusion" else ""))  # fmt: skip
 
-    def profile_and_peak(self, stack: LayerStack) -> tuple[np.ndarray, np.ndarray]:
+    def profile_and_peak(self, stack: LayerStack, channels=None) -> tuple[np.ndarray, np.ndarray]:
         """(Q(r) on the model grid ``self.r_mm``, (3, N); the part left at r = 0, (3,)), beam included when given.
 
         With a beam the peak is convolved into Q (it returns zeros); without
-        one it stays apart (int Q dA of a delta at r = 0).
+        one it stays apart (int Q dA of a delta at r = 0).  ``channels``: only
+        these are wanted (a part of a separable fit); a half-space from the
+        tables then computes only them, and the rows of the others repeat the
+        first wanted one.
         """
         if self.is_exact(stack):
             ang = dict(view_deg=self.view_angle_deg, cone_deg=self.aperture_deg, model="exact")
-            Q = model_radiance(stack, self.r_mm, **ang)
             peak = radiance_peak(stack, **ang)
+            chans = tuple(range(3)) if channels is None else tuple(sorted(channels))
+            if len(chans) < 3 and self.served_by(stack) == "exact (tables)":
+                from layerlux.profiles.model import _exact_layer, _tables_radiance
+
+                _, layer, eta = _exact_layer(stack, "exact", 0.02)
+                Q = _tables_radiance(layer, eta, self.r_mm, self.view_angle_deg, self.aperture_deg, chans)
+            else:
+                chans = (0, 1, 2)
+                Q = model_radiance(stack, self.r_mm, **ang)
             if self.beam_hat is None:
-                return np.maximum(Q, _FLOOR * np.max(Q, axis=-1, keepdims=True)), peak
-            F = (self.plan.forward(Q) + peak[:, None]) * self.beam_hat
-            return self._far_tail(Q, self.plan.inverse(F)), np.zeros(3)
+                Q, pk = np.maximum(Q, _FLOOR * np.max(Q, axis=-1, keepdims=True)), peak
+            else:
+                rows = list(chans)
+                F = (self.plan.forward(Q) + peak[rows, None]) * self.beam_hat[rows]
+                Q, pk = self._far_tail(Q, self.plan.inverse(F), chans), np.zeros(3)
+            if len(chans) == 3:
+                return Q, pk
+            out = np.repeat(Q[:1], 3, axis=0)
+            out[list(chans)] = Q
+            return out, pk
         else:
             F = self.point_hat(stack)
             if self.beam_hat is not None:
@@ -252,7 +270,7 @@ class ForwardModel:
         # has no cliffs where a fit explores parameters far from the data
         return np.maximum(Q, _FLOOR * np.max(Q, axis=-1, keepdims=True)), np.zeros(3)
 
-    def _far_tail(self, Q: np.ndarray, Qc: np.ndarray) -> np.ndarray:
+    def _far_tail(self, Q: np.ndarray, Qc: np.ndarray, channels=(0, 1, 2)) -> np.ndarray:
         """The beam-convolved exact profile Qc with its far tail computed from the point-beam profile Q.
 
         The transform pair's result has a floor of about 1e-6 of the peak
@@ -279,7 +297,7 @@ class ForwardModel:
                 s_cap = np.clip(np.nan_to_num(slope, nan=0.0, posinf=0.0), 0.0, 50.0 / float(self._beam_r[-1]))
                 # the factor follows the slope, which bends slowly: computed on 64 of the radii, interpolated
                 k = np.unique(np.linspace(0, s_cap.size - 1, min(64, s_cap.size)).astype(int))
-                factor = np.interp(r[j:], r[j:][k], i0(np.outer(s_cap[k], self._beam_r)) @ self._beam_w[c])
+                factor = np.interp(r[j:], r[j:][k], i0(np.outer(s_cap[k], self._beam_r)) @ self._beam_w[channels[c]])
                 out[c, j:] = Q[c, j:] * factor
         return np.maximum(out, _FLOOR * np.max(out, axis=-1, keepdims=True))
 
@@ -287,10 +305,12 @@ class ForwardModel:
         """Q(r) on the model grid ``self.r_mm`` (beam included when given), (3, N); without the r = 0 peak."""
         return self.profile_and_peak(stack)[0]
 
-    def predict(self, stack: LayerStack) -> np.ndarray:
-        """Q averaged over each bin with weight r dr, (3, n_bins), mm^-2 per unit incident power."""
+    def predict(self, stack: LayerStack, channels=None) -> np.ndarray:
+        """Q averaged over each bin with weight r dr, (3, n_bins), mm^-2 per unit incident power.
+
+        ``channels``: only these rows are wanted (:meth:`profile_and_peak`)."""
         self.n_evaluations += 1
-        Q, peak = self.profile_and_peak(stack)
+        Q, peak = self.profile_and_peak(stack, channels)
         return self.bin_average(Q, peak)
 
     def bin_average(self, Q: np.ndarray, peak: np.ndarray | None = None) -> np.ndarray:

@@ -114,7 +114,8 @@ class Objective:
     def model(self, theta) -> tuple[np.ndarray, np.ndarray]:
         """(M (3, n) the absolute model of every bin, ln s (3,) the best log-scale)."""
         stack = self.param.stack(theta)
-        M = self.forward.predict(stack)
+        # a part of a separable fit needs only its own channels (the others' rows are not used)
+        M = self.forward.predict(stack, channels=self.channels if len(self.channels) < 3 else None)
         self.n_evaluations += 1
         return M, self.log_scale(M)
 

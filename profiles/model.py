@@ -440,10 +440,17 @@ def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float 
         single = _top_single(ex[1], lambda sa, ssp, eta, g, d: _exact.single(sa, ssp, eta, g, r, view_deg, cone_deg, d))
         return layered_mc.profiles(ex[1], r, what="Q", view_deg=view_deg, cone_deg=cone_deg) + single
     _, layer, eta = ex
-    t_in = float(normal_transmittance(eta))
+    return _tables_radiance(layer, eta, r, view_deg, cone_deg)
 
-    q = t_in * _exact.multiple(layer.sigma_a, layer.sigma_s_prime, eta, layer.g, r, view_deg, cone_deg)
-    return q + _per_channel(layer, lambda sa, ssp: _exact.single(sa, ssp, eta, layer.g, r, view_deg, cone_deg))
+
+def _tables_radiance(layer: Layer, eta: float, r: np.ndarray, view_deg: float, cone_deg: float,
+                     channels=(0, 1, 2)) -> np.ndarray:  # fmt: skip
+    """Q(r) of a half-space from the tables, for the given channels only, (len(channels), n) (see :func:`radiance`)."""
+    ch = list(channels)
+    sa, ssp = np.asarray(layer.sigma_a, float)[ch], np.asarray(layer.sigma_s_prime, float)[ch]
+    t_in = float(normal_transmittance(eta))
+    q = t_in * _exact.multiple(sa, ssp, eta, layer.g, r, view_deg, cone_deg)
+    return q + np.stack([_exact.single(float(a), float(b), eta, layer.g, r, view_deg, cone_deg) for a, b in zip(sa, ssp)])
 
 
 def radiance_peak(stack: LayerStack, *, view_deg: float = 0.0, cone_deg: float = 0.0, model: str = "auto",

@@ -194,3 +194,20 @@ def test_forward_model_rejects_bad_bins():
     with pytest.raises(ValueError, match="radiance model"):
         ForwardModel(np.array([0.0]), np.array([1.0]), radiance_model="x")
     assert forward.RADIANCE_MODELS == ("kp", "exitance", "lambertian")
+
+
+@pytest.mark.parametrize("with_beam", [False, True])
+def test_one_channel_prediction_is_that_row_of_the_full_one(with_beam):
+    # a separable fit's part asks for its own channel only: a half-space from the tables then computes that
+    # channel alone, and its row must be the full prediction's (the same functions, row by row: to rounding)
+    e = np.geomspace(0.02, 20.0, 40)
+    kw = {}
+    if with_beam:
+        br = np.linspace(0.0, 0.1, 11)
+        kw = dict(beam_r_mm=br, beam=np.tile(np.exp(-((br / 0.04) ** 2)), (3, 1)))
+    fm = ForwardModel(np.concatenate([[0.0], e[:-1]]), e, model="exact", aperture_deg=15.0, r_min_mm=1e-4, **kw)
+    stack = LayerStack((Layer([0.02, 0.1, 0.4], [1.0, 1.5, 2.0], 1.4, math.inf),))
+    full = fm.predict(stack)
+    for c in range(3):
+        one = fm.predict(stack, channels=(c,))
+        np.testing.assert_allclose(one[c], full[c], rtol=1e-12, atol=0.0)
