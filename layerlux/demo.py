@@ -683,7 +683,8 @@ def summary_markdown(result: dict) -> str:
         "by the misfit) and do not cover the forward model's own error, which dominates here: the coat is under one "
         "transport mean free path thick and the base's blue channel has a reduced albedo of 0.67, where diffusion "
         "theory is poor, and the coat's thickness and coefficients trade off against the base's. Compare the "
-        "appearance, the total diffuse reflectance of each stack (diffusion, the fit's and the renderer's model):",
+        "appearance, the total diffuse reflectance of each stack (diffusion, the fit's model; the renders below use the "
+        "exact model, the renderer's default):",
         "",
         "| stack | R | G | B |",
         "| --- | --- | --- | --- |",
