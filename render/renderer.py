@@ -182,15 +182,15 @@ def profile_grid_for(basis, per_cell: int = 8) -> np.ndarray:
     return basis.knot_grid(per_cell)
 
 
-def cell_values_of(stack, basis, r_mm=None) -> np.ndarray:
+def cell_values_of(stack, basis, r_mm=None, *, model: str = "diffusion") -> np.ndarray:
     """v = basis.cell_values(basis.project(r, R(r))): the material's profile on
-    the cells of the basis, (3, n_cells), mm^-2.  ``r_mm`` defaults to
-    :func:`profile_grid_for`."""
-    from layerlux.profiles import reflectance
-
-    r = profile_grid_for(basis) if r_mm is None else np.asarray(r_mm, dtype=float)
-    R = reflectance(stack, r, model="diffusion")  # the renderer's model (see render/transport.py)
-    return basis.cell_values(basis.project(r, R))
+    the cells of the basis, (3, n_cells), mm^-2: the ``values`` of
+    :func:`~layerlux.render.material.material_terms` (the one place a stack
+    becomes cell values), for ``model`` ("diffusion" by default here, the
+    profile :meth:`Renderer.set_cell_values` draws; "auto"/"exact": the exact
+    model's multiple scattering, to be drawn with :meth:`Renderer.set_terms`).
+    ``r_mm`` defaults to :func:`profile_grid_for`."""
+    return material_terms(stack, basis, model=model, r_mm=r_mm).values
 
 
 # -- shaders ----------------------------------------------------------------------------

@@ -27,8 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from layerlux.profiles import (LayerStack, make_basis, models_used, preset_layer, preset_names, reflectance,
-                               total_reflectance)
+from layerlux.profiles import LayerStack, make_basis, preset_layer, preset_names, reflectance, total_reflectance
 
 __all__ = [
     "COEFFICIENTS",
@@ -565,10 +564,9 @@ class EditPath:
         t0 = time.perf_counter()
         R = reflectance(stack, self.r_mm, model="diffusion")  # the plot's profile
         t1 = time.perf_counter()
-        if self.model == "diffusion":
+        if self.model == "diffusion":  # the plot's profile is the drawn one: projected once, as material_terms does
             values = self.basis.cell_values(self.basis.project(self.r_mm, R))
-            used = models_used(stack, "diffusion")[0][0]
-            terms = MaterialTerms(values, float(stack.layers[0].eta), used)
+            terms = MaterialTerms(values, float(stack.layers[0].eta), "diffusion")
         else:
             terms = material_terms(stack, self.basis, model=self.model, r_mm=self.r_mm)
         t2 = time.perf_counter()
