@@ -186,7 +186,12 @@ def run(args) -> int:
             if args.precision is not None and r.dot_product == "cpu":
                 print(f"  note: --precision {args.precision} has no effect: the dot product runs on the CPU in "
                       "float32 (--dot-product compute or vertex stores the transports on the GPU)")  # fmt: skip
-            single = f", single scattering {args.single}" if r.terms.exact else ""
+            how = args.single
+            if how == "traced" and not any(isinstance(x, DirectionalLight) for x in lighting.lights):
+                how = "flat (traced needs a directional light)"
+            elif how == "traced" and len(lighting.lights) > sum(isinstance(x, DirectionalLight) for x in lighting.lights):
+                how = "traced (point lights: flat)"
+            single = f", single scattering {how}" if r.terms.exact else ""
             print(f"model: {r.terms.model}{single}")
             print(f"frame: {1e3 * (time.perf_counter() - t2):.1f} ms at {w}x{h} (dot product: {r.dot_product})")
     finally:
