@@ -108,6 +108,20 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, word):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_the_default_light_stays_when_the_camera_moves(tmp_path, small_bunny):
+    # the default light is fixed in the world: a second view of the same mesh reuses the cached transports
+    cache = tmp_path / "cache"
+    common = ["--material", str(SAMPLE), "--size", "48x36", "--cache", str(cache), "--model", "diffusion", *FIXED]
+    first = run("render", str(small_bunny), "--out", str(tmp_path / "a.png"), *common)
+    assert first.returncode == 0 and "computed and cached" in first.stdout, first.stderr
+    moved = run("render", str(small_bunny), "--out", str(tmp_path / "b.png"), "--camera-origin", "30", "10", "40",
+                "--camera-target", "0", "0", "0", *common)  # fmt: skip
+    assert moved.returncode == 0, moved.stderr
+    assert "loaded from the cache" in moved.stdout and "fixed in the world" in moved.stdout, moved.stdout
+    light = [ln for ln in first.stdout.splitlines() if ln.startswith("light:")]
+    assert light == [ln for ln in moved.stdout.splitlines() if ln.startswith("light:")]
+
+
 @pytest.mark.parametrize("field, value", [("sigma_a", 1e300), ("sigma_s_prime", 1e300), ("eta", 1e6)])
 def test_a_material_with_no_profile_to_render_is_named(tmp_path, field, value):
     # numerically extreme but valid coefficients: the profile has no extent, so the basis has no radius;

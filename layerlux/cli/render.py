@@ -127,11 +127,15 @@ def run(args) -> int:
             camera = Camera(camera.origin, camera.target, args.camera_up, args.fov)
         print(f"camera: automatic, origin {_fmt(camera.origin)} looking at {_fmt(camera.target)}, fov {args.fov:g} deg")
     if not lights and environment is None:
-        view = camera.view()
+        # fixed in the world: placed from the automatic camera whatever camera is asked for, so that another
+        # view of the same mesh reuses the cached transports (a light that followed the camera made every
+        # camera move a new precompute)
+        view = Camera.auto(mesh, w / h, fov_deg=args.fov).view()
         right, up, back = view[0, :3], view[1, :3], view[2, :3]
-        toward = back + 0.8 * up - 0.6 * right  # from above the camera's left shoulder
+        toward = back + 0.8 * up - 0.6 * right  # from above the automatic camera's left shoulder
         lights = [DirectionalLight(-toward / np.linalg.norm(toward), 1.0)]
-        print(f"light: none given; one directional light of 1 W/mm^2 travelling {_fmt(lights[0].direction, 3)}")
+        print(f"light: none given; one directional light of 1 W/mm^2 travelling {_fmt(lights[0].direction, 3)} "
+              "(fixed in the world: from above the automatic camera's left shoulder)")  # fmt: skip
     lighting = Lighting(tuple(lights), environment, env_samples=args.env_samples)
 
     # -- basis and transports ------------------------------------------------------------------
