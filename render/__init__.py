@@ -69,6 +69,7 @@ from .material import MaterialTerms, material_terms
 from .renderer import (
     Camera,
     Renderer,
+    box_downsample,
     cell_values_of,
     profile_grid_for,
     read_exr,
@@ -135,6 +136,7 @@ __all__ = [
     "MaterialTerms",
     "material_terms",
     "cell_values_of",
+    "box_downsample",
     "profile_grid_for",
     "srgb_to_linear",
     "tonemap",

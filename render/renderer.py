@@ -96,6 +96,7 @@ __all__ = [
     "Camera",
     "Renderer",
     "cell_values_of",
+    "box_downsample",
     "profile_grid_for",
     "srgb_to_linear",
     "tonemap",
@@ -1129,6 +1130,17 @@ def _size(size) -> tuple[int, int]:
 
 
 # -- images ---------------------------------------------------------------------------------
+def box_downsample(rgba, k: int) -> np.ndarray:
+    """Means of k x k pixel blocks of an (H k, W k, 4) picture, (H, W, 4): the radiance averaged over the
+    pixel with the background's 0 (so premultiplied by coverage, as a box-filtered path tracer's) and alpha
+    the covered fraction.  k = 1 returns the picture itself."""
+    a = np.asarray(rgba, dtype=np.float32)
+    if k == 1:
+        return a
+    h, w = a.shape[0] // k, a.shape[1] // k
+    return a[: h * k, : w * k].reshape(h, k, w, k, a.shape[2]).mean(axis=(1, 3))
+
+
 def tonemap(rgba, *, exposure: float | None = None) -> tuple[np.ndarray, float]:
     """An sRGB picture, (h, w, 3) uint8, from linear radiance (h, w, 3 or 4).
 

@@ -60,6 +60,9 @@ def test_png_and_exr_of_the_right_size(tmp_path, small_bunny):
     assert out.returncode == 0, out.stderr
     rad = read_exr(exr)
     assert rad.shape == (48, 64, 4) and np.all(np.isfinite(rad)) and rad[..., 3].max() == 1.0, (rad.shape, out.stdout)
+    # 2 x 2 samples a pixel (the default): the silhouette's pixels hold the covered fraction
+    edge = (rad[..., 3] > 0) & (rad[..., 3] < 1)
+    assert edge.sum() > 10 and set(np.unique(rad[..., 3][edge]).round(3)) <= {0.25, 0.5, 0.75}, out.stdout
     # the same scene but another light: a new key, so not served from the cache
     assert "computed and cached" in out.stdout, out.stdout
     out = run("render", str(small_bunny), "--material", str(SAMPLE), "--out", str(exr), "--size", "64x48",
@@ -98,6 +101,9 @@ def test_png_and_exr_of_the_right_size(tmp_path, small_bunny):
          "together"),
         (["render", str(BUNNY), "--material", str(SAMPLE), "--out", "x.png", "--display-faces", "many"],
          "--display-faces"),
+        (["render", str(BUNNY), "--material", str(SAMPLE), "--out", "x.png", "--supersample", "0"], "--supersample"),
+        (["render", str(BUNNY), "--material", str(SAMPLE), "--out", "x.png", "--size", "4000x10", "--supersample",
+          "8"], "16384"),
     ],
 )
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, word):

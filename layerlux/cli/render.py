@@ -48,6 +48,9 @@ def register(sub) -> None:
                    help="forward model: auto/exact draw the exact multiple-scattering profile, its exit shape for the "
                         "light's angle and single scattering where the exact model serves the material; diffusion "
                         "the dipole/multipole with a Lambertian exit (default auto)")  # fmt: skip
+    p.add_argument("--supersample", type=int, default=2, metavar="K",
+                   help="K x K samples a pixel, box-filtered: the EXR's alpha is the covered fraction and edges are "
+                        "antialiased (default 2; 1: one sample, alpha 0 or 1)")  # fmt: skip
     p.add_argument("--single", choices=("traced", "flat"), default="traced",
                    help="the exact model's single scattering: traced through the body along the view ray, lit "
                         "through the light's depth map (thin parts and the terminator; directional lights), or the "
@@ -74,6 +77,7 @@ def run(args) -> int:
         load_or_precompute,
         parse_light,
         remesh,
+        box_downsample,
         tonemap,
         write_exr,
         write_png,
@@ -83,6 +87,13 @@ def run(args) -> int:
     # -- validate everything before any work -------------------------------------------------
     out = check_output_path(args.out, (".png", ".exr"), "--out")
     size = parse_size(args.size, minimum=1)
+    if isinstance(args.supersample, bool) or not (1 <= args.supersample <= 8):
+        raise ValueError(f"--supersample must be an integer in 1..8 (samples a pixel along each axis), got "
+                         f"{args.supersample}")  # fmt: skip
+    if max(size) * args.supersample > 16384:
+        raise ValueError(f"--size {size[0]}x{size[1]} with --supersample {args.supersample} would draw "
+                         f"{size[0] * args.supersample}x{size[1] * args.supersample} pixels, over the 16384 a side "
+                         "a GL framebuffer takes; lower either")  # fmt: skip
     remesh_edge = check_scene_options(args)
     budget = display_budget(args, size)
     if (args.camera_origin is None) != (args.camera_target is None):
@@ -180,13 +191,14 @@ def run(args) -> int:
         if budget is not None:
             display = display_mesh(mesh, budget, cache=cache)
             print(f"display: {display.n_faces} of {mesh.n_faces} triangles drawn ({display.n_vertices} vertices)")
+        ss = args.supersample
         with Renderer(
-            mesh, transport, lighting, size=size, camera=camera, precision=args.precision or "float16", display=display,
-            dot_product=args.dot_product, single_scattering=args.single, ctx=ctx,
+            mesh, transport, lighting, size=(w * ss, h * ss), camera=camera, precision=args.precision or "float16",
+            display=display, dot_product=args.dot_product, single_scattering=args.single, ctx=ctx,
         ) as r:
             t2 = time.perf_counter()
             r.set_material(stack, basis, roughness=args.roughness, model=args.model)
-            image = r.render()
+            image = box_downsample(r.render(), ss)
             if args.precision is not None and r.dot_product == "cpu":
                 print(f"  note: --precision {args.precision} has no effect: the dot product runs on the CPU in "
                       "float32 (--dot-product compute or vertex stores the transports on the GPU)")  # fmt: skip
@@ -197,7 +209,8 @@ def run(args) -> int:
                 how = "traced (point lights: flat)"
             single = f", single scattering {how}" if r.terms.exact else ""
             print(f"model: {r.terms.model}{single}")
-            print(f"frame: {1e3 * (time.perf_counter() - t2):.1f} ms at {w}x{h} (dot product: {r.dot_product})")
+            aa = f", {ss}x{ss} samples a pixel" if ss > 1 else ""
+            print(f"frame: {1e3 * (time.perf_counter() - t2):.1f} ms at {w}x{h}{aa} (dot product: {r.dot_product})")
     finally:
         ctx.release()
 
