@@ -237,11 +237,12 @@ class ForwardModel:
         tables then computes only them, and the rows of the others repeat the
         first wanted one.
         """
-        if self.is_exact(stack):
+        used = self.served_by(stack)
+        if used.startswith("exact"):
             ang = dict(view_deg=self.view_angle_deg, cone_deg=self.aperture_deg, model="exact")
             peak = radiance_peak(stack, **ang)
             chans = tuple(range(3)) if channels is None else tuple(sorted(channels))
-            if len(chans) < 3 and self.served_by(stack) == "exact (tables)":
+            if len(chans) < 3 and used == "exact (tables)":
                 from layerlux.profiles.model import _exact_layer, _tables_radiance
 
                 _, layer, eta = _exact_layer(stack, "exact", 0.02)

@@ -145,16 +145,11 @@ class HalfspaceTable:
         tail_k = np.zeros((G, E))
         tail_a = np.zeros((G, E, M))
         for i in range(G):
-            e = d["n_edges"][i]
-            e = e[e >= 0]
-            nb = e.size - 1
-            H = d["H"][i, :, :, :nb].astype(np.float64)
+            e, nb, H, n_max, last = unpack_g_node(d, i)
             Hs.append(H)
             edges_l.append(e)
-            n_max = int(e[-1] - 1)
             nmax.append(n_max)
             # the tail: its mass fixes C; the last octave gives its spread and its angles
-            last = slice(max(nb - 6, 0), nb)
             nbar = np.sqrt(e[:-1] * (e[1:] - 1.0))[last]
             m0 = H[:, :, last, 0].sum(axis=1)  # (E, 6)
             rho2 = d["rho2"][i, :, last]
@@ -204,8 +199,7 @@ class HalfspaceTable:
     @lru_cache(maxsize=64)
     def _tail_matrix(self, gi: int, ei: int) -> tuple[np.ndarray, np.ndarray]:
         """(n_k (K,), P (K, X)): tail quadrature nodes and the Rayleigh mass of every radial bin at each."""
-        t = np.linspace(0.0, _TAIL_SPAN, _TAIL_NODES)
-        n = (self.n_max[gi] + 0.5) * np.exp(t)
+        n = _tail_nodes(int(self.n_max[gi]), _TAIL_SPAN, _TAIL_NODES)
         kap = self.tail_kappa[gi, ei]
         cdf = -np.expm1(-(self.x_edges[None, :] ** 2) / (kap * n[:, None]))
         cdf[:, -1] = 1.0
@@ -213,15 +207,8 @@ class HalfspaceTable:
 
     def tail_weights(self, gi: int, ei: int, a) -> tuple[np.ndarray, np.ndarray]:
         """(n_k, weight_k): trapezoid weights of the tail mass C a^n n^-3/2 dn on the quadrature nodes, (K,) or (C, K)."""
-        n, _ = self._tail_matrix(gi, ei)
-        dt = _TAIL_SPAN / (_TAIL_NODES - 1)
-        a = np.asarray(a, float)
-        with np.errstate(under="ignore", divide="ignore"):
-            la = np.log(np.maximum(a, 0.0))[..., None]
-            w = self.tail_c[gi, ei] * np.exp(n * la) * n**-0.5 * dt
-        w[..., 0] *= 0.5
-        w[..., -1] *= 0.5
-        return n, w
+        n, w = tail_trapezoid(int(self.n_max[gi]), a)
+        return n, self.tail_c[gi, ei] * w
 
     def bin_mass(self, gi: int, ei: int, a: float, q: np.ndarray, key="unkeyed") -> np.ndarray:
         """Exit mass of every radial bin, projected on the angular vector q (M,), (X,) or (C, X) for C albedos.
@@ -241,6 +228,32 @@ class HalfspaceTable:
         kap = self.tail_kappa[gi, ei]
         var = kap * n
         return (w / (np.pi * var)) @ np.exp(-(x[None, :] ** 2) / var[:, None])
+
+
+def unpack_g_node(d: dict, i: int):
+    """(count edges, bins, H (float64, count bins trimmed), n_max, the last octave's slice) of g node i of a
+    table file's arrays (count edges padded with -1)."""
+    e = d["n_edges"][i]
+    e = e[e >= 0]
+    nb = e.size - 1
+    return e, nb, d["H"][i, ..., :nb, :].astype(np.float64), int(e[-1] - 1), slice(max(nb - 6, 0), nb)
+
+
+def _tail_nodes(n_max: int, span: float, nodes: int) -> np.ndarray:
+    return (n_max + 0.5) * np.exp(np.linspace(0.0, span, nodes))
+
+
+def tail_trapezoid(n_max: int, a, span: float = _TAIL_SPAN, nodes: int = _TAIL_NODES):
+    """(n_k, w_k): trapezoid weights in ln n of a^n n^-3/2 dn over n_max .. n_max e^span (the histories
+    longer than n_max, per unit of their constant C), (K,) or (C, K) for C albedos."""
+    n = _tail_nodes(n_max, span, nodes)
+    dt = span / (nodes - 1)
+    with np.errstate(under="ignore", divide="ignore"):
+        la = np.log(np.maximum(np.asarray(a, float), 0.0))[..., None]
+        w = np.exp(n * la) * n**-0.5 * dt  # a^n n^-3/2 dn with dn = n dt
+    w[..., 0] *= 0.5
+    w[..., -1] *= 0.5
+    return n, w
 
 
 _x4, _w4 = np.polynomial.legendre.leggauss(4)

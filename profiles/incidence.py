@@ -55,7 +55,8 @@ from importlib import resources
 
 import numpy as np
 
-from .exact import RADIANCE_MOMENTS, _angular_vector, _hg, _lagrange, _reduced_albedo_to_node, count_weights
+from .exact import (RADIANCE_MOMENTS, _hg, _lagrange, _reduced_albedo_to_node, count_weights, tail_trapezoid,
+                    unpack_g_node)
 from .fresnel import fresnel_reflectance
 
 __all__ = ["IncidenceTable", "table", "in_range", "multiple_moments", "multiple_radiance", "single_radiance",
@@ -66,7 +67,7 @@ TABLE_FORMAT = "layerlux.incidence-table/1"
 #: internal entering cosines of the tables (the lowest is held below it)
 MU_NODES = (1.0, 0.85, 0.7, 0.55, 0.4, 0.25, 0.1)
 
-#: tail closure quadrature (as in exact.py): nodes over n_max .. n_max e^span
+#: tail closure quadrature (exact.tail_trapezoid): nodes over n_max .. n_max e^span
 _TAIL_SPAN = 8.0
 _TAIL_NODES = 65
 
@@ -99,15 +100,10 @@ class IncidenceTable:
         tail_c = np.zeros((G, E, U))
         tail_a = np.zeros((G, E, U, M))
         for i in range(G):
-            e = d["n_edges"][i]
-            e = e[e >= 0]
-            nb = e.size - 1
-            H = d["H"][i, :, :, :nb].astype(np.float64)
+            e, nb, H, n_max, last = unpack_g_node(d, i)  # last: the last octave, the tail's angular distribution
             Hs.append(H)
             edges_l.append(e)
-            n_max = int(e[-1] - 1)
             nmax.append(n_max)
-            last = slice(max(nb - 6, 0), nb)  # the last octave: the tail's angular distribution
             m0 = H[:, :, last, 0].sum(axis=2)
             with np.errstate(invalid="ignore", divide="ignore"):
                 tail_a[i] = np.nan_to_num(H[:, :, last, :].sum(axis=2) / m0[..., None])
@@ -117,14 +113,7 @@ class IncidenceTable:
 
     def tail_total(self, gi: int, a: np.ndarray) -> np.ndarray:
         """Mass of the histories longer than n_max for albedos a, (C,) per (E, U): (C, E, U)."""
-        t = np.linspace(0.0, _TAIL_SPAN, _TAIL_NODES)
-        n = (self.n_max[gi] + 0.5) * np.exp(t)
-        dt = _TAIL_SPAN / (_TAIL_NODES - 1)
-        with np.errstate(under="ignore", divide="ignore"):
-            la = np.log(np.maximum(np.asarray(a, float), 0.0))[:, None]
-            w = np.exp(n[None, :] * la) * n[None, :] ** -0.5 * dt  # C a^n n^-3/2 dn, dn = n dt
-        w[:, 0] *= 0.5
-        w[:, -1] *= 0.5
+        _, w = tail_trapezoid(int(self.n_max[gi]), np.atleast_1d(np.asarray(a, float)), _TAIL_SPAN, _TAIL_NODES)
         return w.sum(axis=1)[:, None, None] * self.tail_c[gi][None]
 
     def moments(self, gi: int, a: np.ndarray) -> np.ndarray:

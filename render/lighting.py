@@ -350,6 +350,24 @@ class VertexIrradiance:
     eta: float
 
 
+def entering_light(mesh: Mesh, lighting: Lighting, visibility, eta: float):
+    """Per light of ``lighting.lights``: (direction of travel at each vertex (n, 3), cosine with the normal
+    (n,), entering irradiance summed over the channels (n,): power x cosine x entry Fresnel x visibility)."""
+    vis = np.asarray(visibility, float)
+    for i, light in enumerate(lighting.lights):
+        if isinstance(light, DirectionalLight):
+            d = np.broadcast_to(light.direction, mesh.normals.shape)
+            power = np.full(mesh.n_vertices, float(np.sum(light.irradiance)))
+        else:
+            rel = mesh.positions_mm - light.position_mm
+            d2 = np.einsum("ij,ij->i", rel, rel)
+            d = rel / np.sqrt(np.maximum(d2, 1e-300))[:, None]
+            power = float(np.sum(light.intensity)) / np.maximum(d2, 1e-300)
+        cos = -np.einsum("ij,ij->i", mesh.normals, d)
+        c = np.clip(cos, 0.0, 1.0)
+        yield d, cos, power * vis[:, i] * c * fresnel_transmittance(c, eta) * (cos > 0)
+
+
 def incidence_cosines(mesh: Mesh, lighting: Lighting, visibility, irradiance, eta: float) -> np.ndarray:
     """The irradiance-weighted cosine (in air) of the light entering at each vertex, (n,) float32.
 
@@ -363,20 +381,9 @@ def incidence_cosines(mesh: Mesh, lighting: Lighting, visibility, irradiance, et
     n = mesh.n_vertices
     wsum = np.zeros(n)
     csum = np.zeros(n)
-    vis = np.asarray(visibility, float)
-    for i, light in enumerate(lighting.lights):
-        if isinstance(light, DirectionalLight):
-            cos = mesh.normals @ (-light.direction)
-            power = np.full(n, float(np.sum(light.irradiance)))
-        else:
-            rel = light.position_mm - mesh.positions_mm
-            d2 = np.einsum("ij,ij->i", rel, rel)
-            cos = np.einsum("ij,ij->i", mesh.normals, rel) / np.sqrt(np.maximum(d2, 1e-300))
-            power = float(np.sum(light.intensity)) / np.maximum(d2, 1e-300)
-        c = np.clip(cos, 0.0, 1.0)
-        w = power * vis[:, i] * c * fresnel_transmittance(c, eta) * (cos > 0)
+    for _, cos, w in entering_light(mesh, lighting, visibility, eta):
         wsum += w
-        csum += w * c
+        csum += w * np.clip(cos, 0.0, 1.0)
     env = np.maximum(np.asarray(irradiance, float).sum(axis=1) - wsum, 0.0) if lighting.environment is not None else 0.0
     wsum = wsum + env
     csum = csum + env * (2.0 / 3.0)

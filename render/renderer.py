@@ -1084,8 +1084,8 @@ class Renderer:
         return np.ascontiguousarray(data[::-1])
 
     def vertex_radiance(self) -> np.ndarray:
-        """The diffuse radiance of every drawn vertex before the exit Fresnel
-        term, (n, 3), W sr^-1 mm^-2, as the compute pass made it for the last
+        """The diffuse radiance of every drawn vertex before the exit term (after
+        the oblique-incidence shift, when the terms have one), (n, 3), W sr^-1 mm^-2, as the compute pass made it for the last
         frame (not with ``dot_product="vertex"``): the mesh's vertices, or
         with a display mesh its vertices (``display.vertex_index`` of the
         mesh's)."""

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .lighting import DirectionalLight, Lighting, fresnel_transmittance
+from .lighting import Lighting, entering_light
 from .mesh import Mesh
 
 __all__ = ["K_NEIGHBOURS", "travel_along_surface", "directional_derivative"]
@@ -58,19 +58,7 @@ def travel_along_surface(mesh: Mesh, lighting: Lighting, visibility, eta: float)
     n = mesh.normals
     tot = np.zeros((mesh.n_vertices, 3))
     wsum = np.zeros(mesh.n_vertices)
-    vis = np.asarray(visibility, float)
-    for i, light in enumerate(lighting.lights):
-        if isinstance(light, DirectionalLight):
-            d = np.broadcast_to(light.direction, n.shape)
-            power = np.full(mesh.n_vertices, float(np.sum(light.irradiance)))
-        else:
-            rel = mesh.positions_mm - light.position_mm
-            d2 = np.einsum("ij,ij->i", rel, rel)
-            d = rel / np.sqrt(np.maximum(d2, 1e-300))[:, None]
-            power = float(np.sum(light.intensity)) / np.maximum(d2, 1e-300)
-        cos = -np.einsum("ij,ij->i", n, d)
-        c = np.clip(cos, 0.0, 1.0)
-        w = power * vis[:, i] * c * fresnel_transmittance(c, eta) * (cos > 0)
+    for d, cos, w in entering_light(mesh, lighting, visibility, eta):
         tang = d + cos[:, None] * n  # the travel's part along the surface: |.| = sin(theta_i) in air
         sin_i = np.linalg.norm(tang, axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):

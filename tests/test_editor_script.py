@@ -10,6 +10,7 @@ Needs Xvfb (Debian package ``xvfb``) and Mesa's GL (``libgl1-mesa-dri``):
 without them these tests fail, naming the package, rather than skip.
 """
 
+import contextlib
 import json
 import os
 import subprocess
@@ -166,23 +167,32 @@ def test_scripted_edits_and_screenshots(display, sphere_ply, tmp_path):
     assert w.shape[1] > SIZE[0] and w.shape[0] >= SIZE[1] and w[..., :3].std() > 0.05  # panel and picture
 
 
-def test_editor_frame_matches_the_offline_renderer(display, sphere_ply, tmp_path):
-    """The editor draws with layerlux.render.Renderer: its EXR equals a
-    headless (EGL) render of the same mesh, material, light and camera."""
+@contextlib.contextmanager
+def _offline_renderer(sphere_ply, state):
+    """A headless Renderer of the editor's first frame: its mesh, camera, default light and 16 box functions."""
     from layerlux.editor.app import default_lighting
-    from layerlux.render import Renderer, load_mesh, precompute, read_exr
+    from layerlux.render import Renderer, load_mesh, precompute
 
-    (tmp_path / "s.json").write_text(json.dumps([{"exr": "ed.exr"}]))
-    r = _edit([sphere_ply, "--script", "s.json", "--no-cache", *ARGS], env=display.env(), cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
     mesh = load_mesh(sphere_ply)
-    state = st.EditorState()
     target, dist = st.Orbit.framing(mesh, SIZE[0] / SIZE[1])
     camera = state.orbit.camera(target, dist)
     lighting = default_lighting(camera)
     basis = state.basis.__class__("box", 16).resolve(state.stack, mesh.diameter_mm)
     transport = precompute(mesh, lighting, basis.edges_mm, eta=state.eta)
     with Renderer(mesh, transport, lighting, size=SIZE, camera=camera) as ren:
+        yield ren, basis
+
+
+def test_editor_frame_matches_the_offline_renderer(display, sphere_ply, tmp_path):
+    """The editor draws with layerlux.render.Renderer: its EXR equals a
+    headless (EGL) render of the same mesh, material, light and camera."""
+    from layerlux.render import read_exr
+
+    (tmp_path / "s.json").write_text(json.dumps([{"exr": "ed.exr"}]))
+    r = _edit([sphere_ply, "--script", "s.json", "--no-cache", *ARGS], env=display.env(), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    state = st.EditorState()
+    with _offline_renderer(sphere_ply, state) as (ren, basis):
         ren.set_material(state.stack, basis, roughness=state.roughness, model="diffusion")  # the editor's model
         ref = ren.render()
     ed = read_exr(tmp_path / "ed.exr")
@@ -193,22 +203,15 @@ def test_editor_frame_matches_the_offline_renderer(display, sphere_ply, tmp_path
 
 def test_editor_with_the_exact_model_matches_the_offline_renderer(display, sphere_ply, tmp_path):
     """--model auto draws what layerlux render draws (a half-space: the tables, deterministic)."""
-    from layerlux.editor.app import default_lighting
     from layerlux.profiles import LayerStack
-    from layerlux.render import Renderer, load_mesh, precompute, read_exr
+    from layerlux.render import read_exr
 
     (tmp_path / "s.json").write_text(json.dumps([{"exr": "ed.exr"}]))
     r = _edit([sphere_ply, "--script", "s.json", "--no-cache", "--preset", "skin1", "--model", "auto", *ARGS],
               env=display.env(), cwd=tmp_path)  # fmt: skip
     assert r.returncode == 0, r.stderr
-    mesh = load_mesh(sphere_ply)
     state = st.EditorState(stack=LayerStack.preset("skin1"))
-    target, dist = st.Orbit.framing(mesh, SIZE[0] / SIZE[1])
-    camera = state.orbit.camera(target, dist)
-    lighting = default_lighting(camera)
-    basis = state.basis.__class__("box", 16).resolve(state.stack, mesh.diameter_mm)
-    transport = precompute(mesh, lighting, basis.edges_mm, eta=state.eta)
-    with Renderer(mesh, transport, lighting, size=SIZE, camera=camera) as ren:
+    with _offline_renderer(sphere_ply, state) as (ren, basis):
         ren.set_material(state.stack, basis, roughness=state.roughness)
         assert ren.terms.model == "exact (tables)"
         ref = ren.render()
