@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from layerlux.profiles.layer import read_json_file, write_text_atomic
+from layerlux.profiles.layer import ETA_RANGE, read_json_file, write_text_atomic
 
 __all__ = [
     "CAPTURE_FORMAT",
@@ -76,6 +76,10 @@ def _obj(d: Any, where: str, known: set[str], required: tuple[str, ...] = ()) ->
         if req not in d:
             raise ValueError(f"{where}.{req} is missing")
     return d
+
+
+#: the coarsest pixel pitch on the sample, mm: a profile of a few mm needs many pixels across it
+MAX_PITCH_MM = 10.0
 
 
 def _num(v: Any, where: str, *, lo: float | None = None, lo_open: bool = False, hi: float | None = None, unit: str = "") -> float:
@@ -121,12 +125,30 @@ def _int(v: Any, where: str, lo: int) -> int:
     return v
 
 
-def _path(v: Any, where: str, base: Path, check: bool) -> Path:
-    p = Path(_str(v, where))
+@dataclass(frozen=True)
+class _Root:
+    """Where a capture's image paths are resolved, and whether they may lie outside it."""
+
+    folder: Path
+    allow_outside: bool = False
+
+
+def _path(v: Any, where: str, root: _Root, check: bool) -> Path:
+    """An image path of the capture: relative to the capture's folder, and inside it
+    (symbolic links resolved first) unless the capture was read with allow_outside."""
+    text = _str(v, where)
+    p = Path(text)
     if not p.is_absolute():
-        p = base / p
+        p = root.folder / p
     if p.suffix.lower() not in IMAGE_SUFFIXES:
         raise ValueError(f"{where} must name an image file ({', '.join(IMAGE_SUFFIXES)}), got {v!r}")
+    if not root.allow_outside:
+        inside = root.folder.resolve()
+        real = p.resolve()
+        if not real.is_relative_to(inside):
+            how = f" (a symbolic link to {str(real)!r})" if p.is_symlink() else ""
+            raise ValueError(f"{where} {text!r} lies outside the capture's folder {str(inside)!r}{how}; "
+                             "keep a capture's images beside it (or pass --allow-outside)")  # fmt: skip
     if check and not p.is_file():
         raise ValueError(f"{where}: image file {p} does not exist")
     return p
@@ -152,7 +174,7 @@ class ImageSet:
         return len(self.frames) > 1
 
     @classmethod
-    def from_dict(cls, d: Any, where: str, base: Path, check: bool, extra: set[str] = frozenset()) -> "ImageSet":
+    def from_dict(cls, d: Any, where: str, base: _Root, check: bool, extra: set[str] = frozenset()) -> "ImageSet":
         d = _obj(d, where, {"file", "exposure_s", "bracket"} | set(extra))
         if ("file" in d) == ("bracket" in d):
             raise ValueError(f"{where} must have exactly one of 'file' (one HDR image) or 'bracket' (a list of frames)")
@@ -212,12 +234,12 @@ class Board:
     dictionary: str = "DICT_5X5_100"
 
     @classmethod
-    def from_dict(cls, d: Any, base: Path, check: bool) -> "Board":
+    def from_dict(cls, d: Any, base: _Root, check: bool) -> "Board":
         w = "capture.board"
         d = _obj(d, w, {"file", "squares_x", "squares_y", "square_mm", "marker_mm", "dictionary"},
                  ("file", "squares_x", "squares_y", "square_mm", "marker_mm"))  # fmt: skip
         sx, sy = _int(d["squares_x"], f"{w}.squares_x", 3), _int(d["squares_y"], f"{w}.squares_y", 3)
-        sq = _num(d["square_mm"], f"{w}.square_mm", lo=0.0, lo_open=True, unit=" mm")
+        sq = _num(d["square_mm"], f"{w}.square_mm", lo=0.0, lo_open=True, hi=1000.0, unit=" mm")
         mk = _num(d["marker_mm"], f"{w}.marker_mm", lo=0.0, lo_open=True, unit=" mm")
         if mk >= sq:
             raise ValueError(f"{w}.marker_mm must be smaller than square_mm ({sq:g} mm), got {mk:g}")
@@ -378,8 +400,9 @@ class Capture:
         return self.white is not None
 
     @classmethod
-    def from_dict(cls, d: Any, base_dir: str | os.PathLike = ".", *, check_files: bool = True, source: Path | None = None) -> "Capture":
-        base = Path(base_dir)
+    def from_dict(cls, d: Any, base_dir: str | os.PathLike = ".", *, check_files: bool = True, source: Path | None = None,
+                  allow_outside: bool = False) -> "Capture":  # fmt: skip
+        base = _Root(Path(base_dir), allow_outside)
         known = {"format", "name", "sample", "white", "flat", "dark", "board", "pixel_pitch_mm", "sample_eta",
                  "camera", "geometry", "analysis", "synthetic"}  # fmt: skip
         d = _obj(d, "capture", known, ("format", "sample"))
@@ -420,10 +443,10 @@ class Capture:
                         f"exposure), got {got} s; or give one dark frame as 'file' with its own exposure_s"
                     )
         board = Board.from_dict(d["board"], base, check_files) if has_board else None
-        pitch = _num(d["pixel_pitch_mm"], "capture.pixel_pitch_mm", lo=0.0, lo_open=True, unit=" mm") if has_pitch else None
+        pitch = _num(d["pixel_pitch_mm"], "capture.pixel_pitch_mm", lo=0.0, lo_open=True, hi=MAX_PITCH_MM, unit=" mm") if has_pitch else None
         eta = d.get("sample_eta")
         if eta is not None:
-            eta = _num(eta, "capture.sample_eta", lo=0.0, lo_open=True)
+            eta = _num(eta, "capture.sample_eta", lo=ETA_RANGE[0], hi=ETA_RANGE[1])
         camera = Camera.from_dict(d.get("camera", {}))
         gd = _obj(d.get("geometry", {}), "capture.geometry", {"view_angle_deg", "incidence_angle_deg"})
         geometry = Geometry(
@@ -437,11 +460,13 @@ class Capture:
         return cls(sample, white, board, camera, flat, geometry, analysis, name, syn, source, dark, pitch, eta)
 
     @classmethod
-    def from_json(cls, path: str | os.PathLike, *, check_files: bool = True) -> "Capture":
+    def from_json(cls, path: str | os.PathLike, *, check_files: bool = True, allow_outside: bool = False) -> "Capture":
+        """Read a capture file; its image paths are relative to its folder and must lie inside
+        it (symbolic links resolved) unless ``allow_outside``."""
         path = Path(path)
         d = read_json_file(path, f"capture file {path}")
         try:
-            return cls.from_dict(d, path.parent, check_files=check_files, source=path)
+            return cls.from_dict(d, path.parent, check_files=check_files, source=path, allow_outside=allow_outside)
         except ValueError as exc:
             raise ValueError(f"capture file {path}: {exc}") from None
 

@@ -60,7 +60,8 @@ def read_image(path: str | Path) -> np.ndarray:
     """Read an RGB image as (H, W, 3), keeping its dtype (float32, uint8 or uint16).
 
     Raises ValueError, naming the file, if it is missing, unreadable, not
-    three-channel (an alpha channel is dropped) or empty.
+    three-channel or empty.  A .npy array must be (H, W, 3); an encoded
+    image's (PNG, TIFF) alpha channel is dropped.
     """
     path = Path(path)
     if not path.is_file():
@@ -71,8 +72,12 @@ def read_image(path: str | Path) -> np.ndarray:
     elif suffix == ".npy":
         try:
             img = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"image file {path} is not a readable .npy array: {exc}") from None
+        except (OSError, ValueError, EOFError) as exc:
+            why = "it is empty" if path.stat().st_size == 0 else (str(exc).splitlines() or [type(exc).__name__])[0]
+            raise ValueError(f"image file {path} is not a readable .npy array: {why}") from None
+        if not isinstance(img, np.ndarray) or img.ndim != 3 or img.shape[2] != 3:
+            shape = getattr(img, "shape", None)
+            raise ValueError(f"image file {path} must hold an (H, W, 3) array, got shape {shape}")
     else:
         import cv2
 
@@ -299,7 +304,11 @@ def merge_bracket(
             x = img.astype(np.float32)
             if d is not None:
                 diff = x - d.astype(np.float32)
-                neg = _negative(diff, np.float32(1.0 if img.dtype.kind == "u" else 0.0))
+                # one step of the stored values: a DN for integer images; for float images the
+                # rounding of a half-float file (an EXR's usual type; 2^-10 of the value), which
+                # a frame with no light differs from its dark frame by and nothing more
+                quantum = np.float32(1.0) if img.dtype.kind == "u" else np.abs(d).astype(np.float32) * np.float32(2.0**-10)
+                neg = _negative(diff, quantum)
                 bad |= neg
                 n_negative += int(np.count_nonzero(neg))
                 if sat is not None:

@@ -65,6 +65,26 @@ _ISO_DEV, _ISO_Z = 0.05, 5.0
 _WHITE_R99 = 3.0
 
 
+def _white_background(wb, r_in: float) -> np.ndarray:
+    """(3,) the white reference's level far from the beam, DN/s: the count-weighted mean of its bins
+    beyond 70 % of the frame radius where that differs from zero by more than 5 of its standard
+    errors (a beam's own light is gone long before: its 99 % radius is a fraction of a mm); else 0."""
+    outer = (wb.r_lo_mm >= 0.7 * r_in) & (wb.count > 0)
+    bg = np.zeros(3)
+    if np.count_nonzero(outer) < 3:
+        return bg
+    n = wb.count[outer].astype(float)
+    for c in range(3):
+        vals = wb.mean[c, outer]
+        level = float(np.sum(n * vals) / np.sum(n))
+        # the scatter of the outer bins about that level, as the error of their mean
+        err = float(np.sqrt(np.sum(n * (vals - level) ** 2) / np.sum(n) / max(len(vals) - 1, 1)))
+        err = max(err, float(np.sqrt(np.sum((n * wb.stderr[c, outer]) ** 2)) / np.sum(n)))
+        if abs(level) > 5.0 * err:
+            bg[c] = level
+    return bg
+
+
 def _frame_radius_mm(plane: PlaneMap, shape, centre, *, inner: bool) -> float:
     """Distance on the plane from the centre to the nearest (inner) or farthest frame point, mm."""
     h, w = shape
@@ -233,6 +253,21 @@ def _measure(cap: Capture, progress: Progress) -> Measurement:
         if len(edges) < 4:
             raise ValueError(f"the white reference's beam is within {r_in:.3g} mm of the frame edge")
         wb = bin_image(white, np.ones_like(w_valid), plane, w_xy, edges, delta)  # clipped pixels checked below
+        bg = _white_background(wb, r_in)
+        if np.any(bg != 0):
+            # a level the white's frame holds everywhere (a black level off, read noise clipped at zero in an
+            # 8-bit frame, stray light) would be counted, over the whole disc, as beam power
+            in_disc = np.nansum(wb.mean * np.pi * (wb.r_hi_mm**2 - wb.r_lo_mm**2), axis=1)
+            share = bg * math.pi * r_in**2 / np.maximum(in_disc, 1e-300)
+            warnings.warn(
+                "the white reference has a background level outside the beam (" + ", ".join(f"{v:.3g}" for v in bg)
+                + " DN/s, R, G, B; about " + ", ".join(f"{100 * f:.0f}" for f in share) + " % of its light within "
+                f"{r_in:.3g} mm); subtracted before the calibration: check its black level or dark frame",
+                AcquireWarning,
+                stacklevel=2,
+            )
+            white = white - bg.astype(white.dtype)[None, None, :]
+            wb = bin_image(white, np.ones_like(w_valid), plane, w_xy, edges, delta)
         energy = np.nansum(wb.mean * np.pi * (wb.r_hi_mm**2 - wb.r_lo_mm**2), axis=0)
         cum = np.cumsum(energy)
         k99 = int(np.searchsorted(cum, 0.99 * cum[-1]))
@@ -280,10 +315,18 @@ def _measure(cap: Capture, progress: Progress) -> Measurement:
             stacklevel=2,
         )
     tail, kappa = tail_fraction(b.r_lo_mm, b.r_hi_mm, b.mean, b.stderr)
-    if np.any(tail > _TAIL_WARN):
+    unknown = [c for c, t in zip("RGB", tail) if not math.isfinite(t)]
+    if unknown:
+        warnings.warn(
+            f"the profile does not decay measurably at its edge r = {b.r_hi_mm[-1]:.3g} mm in {', '.join(unknown)}: "
+            "how much light lies beyond cannot be estimated; widen the field of view or check the background",
+            AcquireWarning,
+            stacklevel=2,
+        )
+    if np.any(np.nan_to_num(tail) > _TAIL_WARN):
         warnings.warn(
             f"the profile is cut off at r = {b.r_hi_mm[-1]:.3g} mm while still significant: about "
-            + ", ".join(f"{100 * t:.1f} %" for t in tail)
+            + ", ".join(f"{100 * t:.1f} %" if math.isfinite(t) else "unknown" for t in tail)
             + " (R, G, B) of the light inside lies beyond (exponential extrapolation); widen the field of view",
             AcquireWarning,
             stacklevel=2,

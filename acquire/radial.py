@@ -38,7 +38,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from layerlux.profiles.layer import write_text_atomic
+from layerlux.profiles.layer import read_json_file, write_text_atomic
 
 from .calibrate import PlaneMap
 
@@ -292,31 +292,45 @@ def isotropy(b: Binned, *, min_snr: float = 20.0) -> dict:
 def tail_fraction(r_lo, r_hi, value, stderr, *, n_tail: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Energy beyond the last bin over the energy inside, per channel, from an exponential tail.
 
-    A weighted straight-line fit of ln Q against r over the outermost
-    ``n_tail`` bins with Q > 2 stderr gives Q ~ exp(-kappa r); the energy
-    beyond r_end is 2 pi Q(r_end) (r_end / kappa + 1 / kappa^2).  Returns
-    (fraction (3,), kappa (3,) mm^-1); fraction is 1 (as much again outside)
-    where the tail does not decay (kappa <= 0), and 0 where the outer bins
-    are lost in the noise.
+    The tail is extrapolated only from a run of ``n_tail`` consecutive bins
+    with Q > 2 stderr that reaches into the outermost ``n_tail`` bins: the
+    profile is still measured at the edge of the field.  A weighted straight
+    line of ln Q against r over that run gives Q ~ exp(-kappa r), and the
+    energy beyond r_end is 2 pi Q(r_end) (r_end / kappa + 1 / kappa^2).
+
+    Returns (fraction (3,), kappa (3,) mm^-1).  fraction is 0 where the
+    profile sinks into the noise before the edge (nothing measurable is cut
+    off; a lone noisy bin near the edge is not a tail), and NaN (unknown)
+    where the run does not decay significantly (kappa less than two of its
+    standard errors above 0): no extrapolation can say how much lies beyond.
     """
     r_c = 0.5 * (r_lo + r_hi)
     inside = np.sum(value * np.pi * (r_hi**2 - r_lo**2), axis=1)
     frac = np.zeros(3)
     kappa = np.zeros(3)
-    r_end = float(r_hi[-1]) if len(r_hi) else 0.0
+    n = len(r_c)
+    r_end = float(r_hi[-1]) if n else 0.0
     for c in range(3):
-        m = value[c] > 2.0 * stderr[c]
-        idx = np.nonzero(m)[0][-n_tail:]
-        if len(idx) < 3 or idx[-1] < len(r_c) - n_tail:
-            continue  # the outer bins are noise: nothing significant is cut off
+        sig = value[c] > 2.0 * stderr[c]
+        # the outermost run of n_tail significant bins in a row
+        run_end = None
+        count = 0
+        for i in range(n):
+            count = count + 1 if sig[i] else 0
+            if count >= n_tail:
+                run_end = i
+        if run_end is None or run_end < n - n_tail:
+            continue  # the profile is lost in the noise before the edge: nothing significant is cut off
+        idx = np.arange(run_end - n_tail + 1, run_end + 1)
         y = np.log(value[c, idx])
-        wt = (value[c, idx] / stderr[c, idx]) ** 2
-        A = np.vstack([np.ones(len(idx)), r_c[idx]]).T * np.sqrt(wt)[:, None]
-        coef = np.linalg.lstsq(A, y * np.sqrt(wt), rcond=None)[0]
-        k = -coef[1]
+        sw = value[c, idx] / stderr[c, idx]  # 1 / sigma of ln Q
+        A = np.vstack([np.ones(len(idx)), r_c[idx]]).T * sw[:, None]
+        coef, *_ = np.linalg.lstsq(A, y * sw, rcond=None)
+        cov = np.linalg.pinv(A.T @ A)
+        k, k_err = -coef[1], math.sqrt(max(cov[1, 1], 0.0))
         kappa[c] = k
-        if not k > 0:
-            frac[c] = 1.0
+        if not k > 2.0 * k_err:
+            frac[c] = math.nan  # no significant decay: the light beyond cannot be estimated
             continue
         q_end = math.exp(coef[0] - k * r_end)
         frac[c] = 2.0 * math.pi * q_end * (r_end / k + 1.0 / k**2) / max(inside[c], 1e-300)
@@ -398,7 +412,9 @@ class RadialProfile:
         the board fit: a pitch error p scales areas, hence Q, by 2p).  Not in
         ``stderr``, which is the per-bin statistical error.
     tail_fraction : (3,) float
-        Extrapolated energy beyond the last bin over the energy inside.
+        Extrapolated energy beyond the last bin over the energy inside
+        (:func:`tail_fraction`): 0 where the profile ends in the noise inside
+        the field, NaN (null in JSON) where it cannot be extrapolated.
     isotropy : dict
         See :func:`isotropy`.
     warnings : tuple of str
@@ -454,6 +470,11 @@ class RadialProfile:
             object.__setattr__(self, name, a)
         if np.any(self.r_lo_mm < 0) or np.any(self.r_hi_mm <= self.r_lo_mm) or np.any(np.diff(self.r_lo_mm) <= 0):
             raise ValueError("bins must have 0 <= r_lo_mm < r_hi_mm, increasing")
+        outside = np.flatnonzero((self.r_mm < self.r_lo_mm) | (self.r_mm > self.r_hi_mm))
+        if outside.size:
+            i = int(outside[0])
+            raise ValueError(f"r_mm must lie in its bin [r_lo_mm, r_hi_mm] (increasing with the bins): bin {i} has "
+                             f"r_mm {self.r_mm[i]:g} outside [{self.r_lo_mm[i]:g}, {self.r_hi_mm[i]:g}]")  # fmt: skip
         for name in ("value", "stderr"):
             a = _ro(getattr(self, name))
             if a.shape != (3,) + n or not np.all(np.isfinite(a)):
@@ -581,12 +602,7 @@ class RadialProfile:
     @classmethod
     def from_json(cls, source: str | os.PathLike) -> "RadialProfile":
         path = Path(source)
-        try:
-            d = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ValueError(f"profile file {path} does not exist") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ValueError(f"profile file {path} cannot be read: {exc}") from None
+        d = read_json_file(path, f"profile file {path}")
         try:
             return cls.from_dict(d)
         except ValueError as exc:

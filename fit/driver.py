@@ -382,8 +382,14 @@ def fit_profile(
     at_bound: list[str] = []
     for k, lab in enumerate(labels):
         if not constrained[k]:
-            how = "no information" if not math.isfinite(sig_theta[k]) else (
-                f"1-sigma of a factor {math.exp(min(sig_theta[k], 700.0)):.3g}" if log_coord[k] else f"1-sigma {sig_theta[k]:.3g}")
+            if not math.isfinite(sig_theta[k]):
+                how = "no information"
+            elif log_coord[k]:
+                # a factor of 1e262 says nothing a reader can use: past 1000 it is just "unbounded"
+                factor = math.exp(sig_theta[k]) if sig_theta[k] < math.log(1000.0) else None
+                how = f"1-sigma of a factor {factor:.3g}" if factor else "1-sigma of more than a factor 1000"
+            else:
+                how = f"1-sigma {sig_theta[k]:.3g}"
             notes.append(f"{lab} is not constrained by the data ({how})")
     for k, c in enumerate(param.coords):
         uk = float(u[k])

@@ -170,7 +170,23 @@ def _bounds_for(name: str, layer: int | None, body: str, given: dict) -> tuple[f
         raise ValueError(f"bounds of {body} must be > 0 ({name} is fitted as a logarithm), got [{lo}, {hi}]")
     if name == "eta" and lo <= 0:
         raise ValueError(f"bounds of {body} must be > 0, got [{lo}, {hi}]")
+    allowed = _physical_range(name)
+    if allowed is not None and not (allowed[0] <= lo and hi <= allowed[1]):
+        raise ValueError(f"bounds of {body} must lie in [{allowed[0]:g}, {allowed[1]:g}] (what a layer may have), "
+                         f"got [{lo:g}, {hi:g}]")  # fmt: skip
     return lo, hi
+
+
+def _physical_range(name: str) -> tuple[float, float] | None:
+    """The values a Layer accepts for parameter ``name`` (None: no limit, the scale)."""
+    from layerlux.profiles import layer as L
+
+    return {
+        "sigma_a": (0.0, L.MAX_COEFFICIENT),
+        "sigma_s_prime": (L.MIN_SIGMA_S_PRIME, L.MAX_COEFFICIENT),
+        "eta": L.ETA_RANGE,
+        "thickness": L.THICKNESS_RANGE,
+    }.get(name)
 
 
 @dataclass(frozen=True)

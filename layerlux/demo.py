@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 import tempfile
 import time
 import warnings
@@ -127,19 +128,46 @@ def _inputs(sample_dir) -> dict[str, Path]:
     return files
 
 
-def _prepare_out(out_dir) -> Path:
-    """Make the output folder and check that a file can be written in it."""
+def _prepare_out(out_dir) -> tuple[Path, Path, list[Path]]:
+    """Make the output folder and, inside it, the hidden folder the run writes into.
+
+    Returns (the output folder, the staging folder, the folders made for them,
+    deepest first): the run's files are moved into the output folder only when
+    every stage has succeeded (:func:`_publish`); a failed run removes what it
+    made (:func:`_abandon`), so nothing of it remains.
+    """
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ValueError(f"output folder {str(out_dir)!r} exists and is not a folder")
+    made = [d for d in (out, *out.parents) if not d.exists()]
     try:
         out.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".write-test.", dir=out)
-        os.close(fd)
-        os.unlink(probe)
+        stage = Path(tempfile.mkdtemp(prefix=".demo-partial.", dir=out))
     except OSError as exc:
+        _remove_folders(made)
         raise ValueError(f"cannot write to output folder {str(out_dir)!r}: {exc.strerror or exc}") from None
-    return out
+    return out, stage, made
+
+
+def _publish(stage: Path, out: Path, files: dict[str, Path]) -> None:
+    """Move every staged file into the output folder (replacing older ones of the same name)."""
+    for path in files.values():
+        os.replace(stage / path.name, out / path.name)
+    os.rmdir(stage)
+
+
+def _abandon(stage: Path, made: list[Path]) -> None:
+    """Delete a failed run's staging folder and the folders made for it."""
+    shutil.rmtree(stage, ignore_errors=True)
+    _remove_folders(made)
+
+
+def _remove_folders(made: list[Path]) -> None:
+    for d in made:  # deepest first; only if nothing else is in them
+        try:
+            d.rmdir()
+        except OSError:
+            pass
 
 
 def _check_options(opts: dict) -> None:
@@ -424,10 +452,7 @@ def run_demo(
         (name -> Path), ``mesh`` (vertices, triangles, edge, size), ``notes``
         (warning texts), ``transport_status``.
     """
-    from layerlux import profiles
-    from layerlux.acquire import Capture, measure_with_image
-    from layerlux.acquire.plot import plot_profile
-    from layerlux.fit import fit_profile
+    from layerlux.acquire import Capture
 
     opts = dict(QUICK if quick else DEFAULTS)
     for key, val in (("size_mm", size_mm), ("vertices", vertices), ("image_size", image_size), ("basis", basis)):
@@ -436,9 +461,49 @@ def run_demo(
     _check_options(opts)
     files_in = _inputs(sample_dir)
     truth = LayerStack.from_json(files_in["truth"])
-    template, free = fit_template(truth)
     capture = Capture.from_json(files_in["capture"])
-    out = _prepare_out(out_dir)
+    from layerlux.render import load_mesh
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mesh = load_mesh(files_in["mesh"], size_mm=opts["size_mm"])  # a bad mesh is refused before any work
+    if cache is not None:
+        _check_cache(cache)
+    out, stage, made = _prepare_out(out_dir)
+    try:
+        result = _run_stages(stage, out, dict(opts, quick=quick), files_in, truth, capture, mesh, caught, cache, log,
+                             progress)  # fmt: skip
+        _publish(stage, out, result["files"])
+    except BaseException:
+        _abandon(stage, made)
+        raise
+    return result
+
+
+def _check_cache(cache) -> None:
+    """The transport cache folder must be one that can be written (made if missing)."""
+    folder = Path(cache)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"--cache {str(cache)!r} exists and is not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test.", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"--cache {str(cache)!r} cannot be written: {exc.strerror or exc}") from None
+
+
+def _run_stages(stage, out, opts, files_in, truth, capture, mesh, mesh_notes, cache, log, progress) -> dict:
+    """The demo's stages, writing into the staging folder ``stage`` (published into ``out`` after)."""
+    from layerlux import profiles
+    from layerlux.acquire import measure_with_image
+    from layerlux.acquire.plot import plot_profile
+    from layerlux.fit import fit_profile
+
+    template, free = fit_template(truth)
+    final = out
+    out = stage
     say = log or (lambda line: None)
     report = progress or (lambda stage, done, total: None)
     clock = _Clock(say)
@@ -466,7 +531,7 @@ def run_demo(
         warnings.simplefilter("always")
         res = fit_profile(prof, template, free=free, bounds={"thickness": THICKNESS_BOUNDS},
                           global_evaluations=opts["global_evaluations"], local_evaluations=opts["local_evaluations"],
-                          input_path=str(files["profile"]), progress=lambda f: report("fit", f, 1.0), **FIT_OPTIONS)  # fmt: skip
+                          input_path=str(final / "profile.json"), progress=lambda f: report("fit", f, 1.0), **FIT_OPTIONS)  # fmt: skip
     _collect(caught, notes, "fit")
     if not np.all(np.isfinite(res.values)):
         raise ValueError(f"the fit returned non-finite parameters ({res.message})")
@@ -508,7 +573,6 @@ def run_demo(
         Renderer,
         choose_edge_length,
         create_context,
-        load_mesh,
         load_or_precompute,
         remesh,
         tonemap,
@@ -520,11 +584,10 @@ def run_demo(
     clock.start("mesh", f"loading {files_in['mesh'].name} at {opts['size_mm']:g} mm, remeshing to ~{opts['vertices']} vertices")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        mesh = load_mesh(files_in["mesh"], size_mm=opts["size_mm"])
         edge = choose_edge_length(list(materials.values()), object_size_mm=mesh.extent_mm, image_px=max(w, h),
                                   surface_area_mm2=mesh.surface_area_mm2, max_vertices=opts["vertices"])  # fmt: skip
         mesh = remesh(mesh, edge)
-    _collect(caught, notes, "mesh")
+    _collect(list(mesh_notes) + list(caught), notes, "mesh")
     mesh_info = dict(vertices=mesh.n_vertices, triangles=mesh.n_faces, edge_mm=float(mesh.mean_edge_mm), size_mm=float(mesh.extent_mm))
     clock.done(f"{mesh.n_vertices} vertices, {mesh.n_faces} triangles, mean edge {mesh.mean_edge_mm:.3g} mm")
 
@@ -582,12 +645,14 @@ def run_demo(
         profile=prof, fit=res, truth=truth, fitted=fitted, edits=edits, parameters=rows, totals=totals,
         timings=clock.timings, files=files, mesh=mesh_info, notes=notes, transport_status=status,
         appearance=appearance,
-        options=dict(opts, r_max_mm=float(r_max), exposure=exposure, quick=quick),
+        options=dict(opts, r_max_mm=float(r_max), exposure=exposure),
     )  # fmt: skip
     files["summary"] = out / "summary.md"
     result["total_s"] = clock.total
     write_text_atomic(files["summary"], summary_markdown(result))
-    say(f"[{clock.total:6.1f} s] wrote {files['summary']}; all outputs are in {out}")
+    for key, path in files.items():
+        files[key] = final / path.name
+    say(f"[{clock.total:6.1f} s] wrote {files['summary']}; all outputs are in {final}")
     return result
 
 

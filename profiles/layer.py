@@ -38,6 +38,21 @@ __all__ = [
 ]
 
 
+#: The largest coefficient a layer may have, mm^-1: a mean free path of 10 nm,
+#: far below any optical wavelength, where radiative transfer no longer
+#: describes the medium (and beyond which steps of 1/sigma underflow against
+#: millimetre positions in the Monte Carlo).
+MAX_COEFFICIENT = 1e5
+#: The smallest reduced scattering coefficient, mm^-1: a transport mean free
+#: path of 1 km, beyond any sample layerlux measures or renders.
+MIN_SIGMA_S_PRIME = 1e-6
+#: Refractive indices of a layer: from index-matched to air up to the densest
+#: optical dielectrics (germanium, about 4 in the infrared).
+ETA_RANGE = (1.0, 4.0)
+#: Finite thicknesses, mm: from 1 nm to 1 km (``math.inf`` for a half-space).
+THICKNESS_RANGE = (1e-6, 1e6)
+
+
 def _channels(value: Any, name: str, *, allow_zero: bool) -> np.ndarray:
     """Validate a coefficient and broadcast it to a read-only (3,) float array."""
     try:
@@ -55,6 +70,12 @@ def _channels(value: Any, name: str, *, allow_zero: bool) -> np.ndarray:
             raise ValueError(f"{name} must be >= 0 mm^-1, got {arr.tolist()}")
     elif np.any(arr <= 0):
         raise ValueError(f"{name} must be > 0 mm^-1, got {arr.tolist()}")
+    elif np.any(arr < MIN_SIGMA_S_PRIME):
+        raise ValueError(f"{name} must be >= {MIN_SIGMA_S_PRIME:g} mm^-1 (a transport mean free path of at most "
+                         f"1 km), got {arr.tolist()}")  # fmt: skip
+    if np.any(arr > MAX_COEFFICIENT):
+        raise ValueError(f"{name} must be <= {MAX_COEFFICIENT:g} mm^-1 (a mean free path of 10 nm, below which "
+                         f"radiative transfer does not apply), got {arr.tolist()}")  # fmt: skip
     arr = arr.copy()
     arr.setflags(write=False)
     return arr
@@ -76,13 +97,15 @@ class Layer:
     Parameters
     ----------
     sigma_a : float or (3,) float
-        Absorption coefficient, mm^-1, >= 0.
+        Absorption coefficient, mm^-1, in [0, 1e5] (``MAX_COEFFICIENT``).
     sigma_s_prime : float or (3,) float
-        Reduced scattering coefficient sigma_s (1 - g), mm^-1, > 0.
+        Reduced scattering coefficient sigma_s (1 - g), mm^-1, in [1e-6, 1e5]
+        (``MIN_SIGMA_S_PRIME``, ``MAX_COEFFICIENT``).
     eta : float
-        Absolute refractive index of the layer, > 0.
+        Absolute refractive index of the layer, in [1, 4] (``ETA_RANGE``).
     thickness : float
-        Thickness in mm, > 0; ``math.inf`` for a semi-infinite layer.
+        Thickness in mm, in [1e-6, 1e6] (``THICKNESS_RANGE``); ``math.inf``
+        for a semi-infinite layer.
     g : float
         Henyey-Greenstein anisotropy, in (-1, 1).  The diffusion models use only
         ``sigma_s_prime``; the Monte Carlo reference uses ``g`` to recover
@@ -102,12 +125,14 @@ class Layer:
         object.__setattr__(self, "sigma_a", _channels(self.sigma_a, "sigma_a", allow_zero=True))
         object.__setattr__(self, "sigma_s_prime", _channels(self.sigma_s_prime, "sigma_s_prime", allow_zero=False))
         eta = _real(self.eta, "eta")
-        if not (math.isfinite(eta) and eta > 0):
-            raise ValueError(f"eta must be a finite number > 0, got {self.eta!r}")
+        if not (ETA_RANGE[0] <= eta <= ETA_RANGE[1]):
+            raise ValueError(f"eta must be a refractive index in [{ETA_RANGE[0]:g}, {ETA_RANGE[1]:g}], got {self.eta!r}")
         object.__setattr__(self, "eta", eta)
         thickness = _real(self.thickness, "thickness")
-        if math.isnan(thickness) or thickness <= 0:
-            raise ValueError(f"thickness must be > 0 mm (or inf for semi-infinite), got {self.thickness!r}")
+        lo, hi = THICKNESS_RANGE
+        if not (lo <= thickness <= hi or thickness == math.inf):
+            raise ValueError(f"thickness must be in [{lo:g}, {hi:g}] mm (or inf for semi-infinite), "
+                             f"got {self.thickness!r}")  # fmt: skip
         object.__setattr__(self, "thickness", thickness)
         g = _real(self.g, "g")
         if not (-1.0 < g < 1.0):

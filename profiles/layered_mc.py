@@ -556,8 +556,9 @@ def events_estimate(stack: LayerStack, n_photons: int = DEFAULT_PACKETS) -> floa
     """Rough scattering events per channel of a simulation: the largest over channels.
 
     Per layer and channel, in full (not reduced) events, 1 / (1 - g) times the
-    smaller of the diffusive walk across a slab, tau' (tau' + 2) with tau' =
-    sigma_t' d, and the walk that absorption and the roulette end,
+    smaller of the diffusive walk in a slab, tau' (tau' + 2) / (1 + tau' / 4.5)
+    with tau' = sigma_t' d (the walk across a thin slab, ~4.5 tau' returns
+    from a thick one), and the walk that absorption and the roulette end,
     8 sqrt(sigma_t' / sigma_a) (a half-space's returns have P(n) ~ n^-3/2 up to
     the roulette's cut ~ 9 / (1 - a'), whose mean is of that order; the factor
     8 matches the events counted on a coat over bases of sigma_a / sigma_s' 0.05
@@ -571,6 +572,8 @@ def events_estimate(stack: LayerStack, n_photons: int = DEFAULT_PACKETS) -> floa
             walk = np.where(layer.sigma_a > 0, 8.0 * np.sqrt(stp / np.where(layer.sigma_a > 0, layer.sigma_a, 1.0)),
                             np.inf)  # fmt: skip
         tau = stp * layer.thickness
-        across = tau * (tau + 2.0) if math.isfinite(layer.thickness) else np.full(3, np.inf)
+        # a walk through the slab takes ~tau'^2 steps, but in a thick slab most packets return near the
+        # top: the mean grows as ~4.5 tau' (counted on non-absorbing slabs of tau' 1-1000 within 25%)
+        across = tau * (tau + 2.0) / (1.0 + tau / 4.5) if math.isfinite(layer.thickness) else np.full(3, np.inf)
         total += (1.0 + np.minimum(walk, across)) / (1.0 - layer.g)
     return float(np.max(total)) * n_photons

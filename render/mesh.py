@@ -22,7 +22,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -296,6 +296,12 @@ def load_mesh(
     m = ms.current_mesh()
     if m.face_number() == 0:
         raise ValueError(f"mesh {str(path)!r} has no triangles (a point cloud cannot be rendered)")
+    declared_v, declared_f = _declared_counts(p)
+    if (declared_v is not None and m.vertex_number() < declared_v) or (declared_f is not None and m.face_number() < declared_f):
+        # the reader drops vertices that are not finite numbers, and the faces that use them, without a word
+        raise ValueError(f"mesh {str(path)!r} declares {declared_v} vertices and {declared_f} faces but only "
+                         f"{m.vertex_number()} and {m.face_number()} could be read: some vertices are not finite "
+                         "numbers (NaN or Inf) or some faces are not valid")  # fmt: skip
     notes: list[str] = []
 
     def step(label: str, fn, **kw) -> None:
@@ -331,6 +337,62 @@ def load_mesh(
     if edge_mm is not None:
         mesh = remesh(mesh, edge_mm)
     return mesh
+
+
+def _declared_counts(path: Path) -> tuple[int | None, int | None]:
+    """The vertex and face counts a PLY or OFF file declares, the vertex lines of an OBJ (None where
+    the format does not say: STL, an OBJ's triangles)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return None, None
+    text = head.decode("latin-1")
+    if path.suffix.lower() == ".ply":
+        nv = nf = None
+        for line in text.split("end_header")[0].splitlines():
+            words = line.split()
+            if len(words) == 3 and words[0] == "element" and words[2].isdigit():
+                if words[1] == "vertex":
+                    nv = int(words[2])
+                elif words[1] == "face":
+                    nf = int(words[2])
+        return nv, nf
+    if path.suffix.lower() == ".obj":
+        return _obj_counts(path)
+    if path.suffix.lower() == ".off":
+        lines = [ln.split("#")[0].split() for ln in text.splitlines()]
+        lines = [w for w in lines if w]
+        if lines and lines[0][0].endswith("OFF"):
+            counts = lines[0][1:] if len(lines[0]) > 1 else (lines[1] if len(lines) > 1 else [])
+            if len(counts) >= 2 and counts[0].isdigit() and counts[1].isdigit():
+                return int(counts[0]), int(counts[1])
+    return None, None
+
+
+def _obj_counts(path: Path) -> tuple[int | None, int | None]:
+    """An OBJ's vertex lines and the triangles its faces make; ValueError for a face index
+    that names no vertex (the reader would take some other vertex instead)."""
+    nv, nf, worst = 0, 0, 0
+    try:
+        with open(path, "rb") as fh:
+            for line in fh:
+                if line.startswith((b"v ", b"v\t")):
+                    nv += 1
+                elif line.startswith((b"f ", b"f\t")):
+                    refs = line.split()[1:]
+                    nf += max(len(refs) - 2, 0)
+                    for ref in refs:
+                        try:
+                            worst = max(worst, abs(int(ref.split(b"/")[0])))
+                        except ValueError:
+                            raise ValueError(f"mesh {str(path)!r}: a face names vertex {ref.decode('latin-1')!r}, "
+                                             "not a vertex number") from None  # fmt: skip
+    except OSError:
+        return None, None
+    if worst > nv or worst == 0 and nf:
+        raise ValueError(f"mesh {str(path)!r}: a face names vertex {worst}, but the file has {nv} vertices")
+    return nv, nf
 
 
 def _signed(d: int, one: str, many: str) -> str:
@@ -477,11 +539,15 @@ class DisplayMesh:
         For each display vertex, its index in the source mesh.
     source_vertices : int
         Vertex count of the source mesh.
+    cache_note : str
+        How the display-mesh cache served it: "" (no cache or a file read),
+        or why a cached file was rejected and computed again.
     """
 
     mesh: Mesh
     vertex_index: np.ndarray
     source_vertices: int
+    cache_note: str = ""
 
     @property
     def n_vertices(self) -> int:
@@ -535,18 +601,20 @@ def display_mesh(mesh: Mesh, max_faces: int, *, cache: str | os.PathLike | None 
         h = hashlib.blake2b(f"{mesh.key()} {int(max_faces)} {_DISPLAY_VERSION}".encode(), digest_size=16)
         folder = Path(cache).parent if Path(cache).suffix == ".npz" else Path(cache)
         path = folder / f"display-{h.hexdigest()[:24]}.npz"
-        got = _read_display(path, mesh, int(max_faces))
+        got, note = _read_display(path, mesh, int(max_faces))
         if got is not None:
             return got
+    else:
+        note = ""
     index, faces = _decimate(mesh, int(max_faces))
     if path is not None:
         try:
-            _write_display(path, index, faces)
+            _write_display(path, index, faces, mesh, int(max_faces))
         except OSError as exc:  # the result stands; only the next run pays the decimation again
             import warnings
 
             warnings.warn(f"display mesh not cached in {str(path.parent)!r}: {exc}", RuntimeWarning, stacklevel=2)
-    return _display_from(mesh, index, faces)
+    return replace(_display_from(mesh, index, faces), cache_note=note)
 
 
 def _decimate(mesh: Mesh, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
@@ -590,27 +658,49 @@ def _display_from(mesh: Mesh, index: np.ndarray, f: np.ndarray) -> DisplayMesh:
     return DisplayMesh(disp, index, n)
 
 
-def _read_display(path: Path, mesh: Mesh, max_faces: int) -> DisplayMesh | None:
-    """The cached display mesh at ``path``, or None if there is none that fits."""
+def _display_checksum(index: np.ndarray, faces: np.ndarray, mesh: Mesh, max_faces: int) -> str:
+    """A hash over every array of a display-mesh file and what it was made for."""
+    h = hashlib.blake2b(digest_size=16)
+    for a in (index, faces):
+        a = np.ascontiguousarray(a, dtype=np.int32)
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    h.update(f"{mesh.key()} {max_faces} {_DISPLAY_VERSION}".encode())
+    return h.hexdigest()
+
+
+def _read_display(path: Path, mesh: Mesh, max_faces: int) -> tuple[DisplayMesh | None, str]:
+    """The cached display mesh at ``path`` and "", or None and why it was not used ("" when there is no file)."""
     import zipfile
 
+    if not path.exists():
+        return None, ""
     try:
         with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # the file closed on a bad zip too
             index, faces = np.asarray(z["vertex_index"], np.int64), np.asarray(z["faces"], np.int64)
-    except (OSError, ValueError, KeyError, EOFError, TypeError, AttributeError, zipfile.BadZipFile):
-        return None
+            stored = str(z["checksum"]) if "checksum" in z.files else None
+    except (OSError, ValueError, KeyError, EOFError, TypeError, AttributeError, zipfile.BadZipFile) as exc:
+        why = type(exc).__name__ if isinstance(exc, (KeyError, zipfile.BadZipFile, EOFError)) else "unreadable"
+        return None, f"display-mesh cache {str(path)!r} could not be read ({why}); computed again"
+    if stored is None:
+        return None, f"display-mesh cache {str(path)!r} has no checksum (an older version); computed again"
+    if stored != _display_checksum(index, faces, mesh, max_faces):
+        return None, f"display-mesh cache {str(path)!r} fails its checksum (changed or damaged); computed again"
     k = index.size
     fits = (
         index.ndim == 1 and 3 <= k <= mesh.n_vertices and faces.ndim == 2 and faces.shape[1] == 3
         and 0 < faces.shape[0] <= max_faces and index.min() >= 0 and index.max() < mesh.n_vertices
         and faces.min() >= 0 and faces.max() < k and np.unique(index).size == k
     )  # fmt: skip
-    return _display_from(mesh, index, faces) if fits else None
+    if not fits:
+        return None, f"display-mesh cache {str(path)!r} does not fit this mesh; computed again"
+    return _display_from(mesh, index, faces), ""
 
 
-def _write_display(path: Path, index: np.ndarray, faces: np.ndarray) -> None:
+def _write_display(path: Path, index: np.ndarray, faces: np.ndarray, mesh: Mesh, max_faces: int) -> None:
     """Write atomically (a temporary file renamed), so a reader never sees half a file."""
     from layerlux.profiles.layer import atomic_path
 
     with atomic_path(path) as tmp:
-        np.savez(tmp, vertex_index=index.astype(np.int32), faces=faces.astype(np.int32))
+        np.savez(tmp, vertex_index=index.astype(np.int32), faces=faces.astype(np.int32),
+                 checksum=np.array(_display_checksum(index, faces, mesh, max_faces)))  # fmt: skip

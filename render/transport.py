@@ -7,8 +7,8 @@ a basis, R(r) ~ sum_k c_k B_k(r), the outgoing radiance at a vertex is
     T_k(x_o) = int_A B_k(|x_o - x_i|) E(x_i) dA(x_i).
 
 Every profile basis of :mod:`layerlux.profiles.wavelet` is piecewise constant
-on a partition ``edges_mm`` of [0, r_max] (see physics_notes, "Box functions
-precompute like Haar functions"), so the precompute needs only the per-annulus
+on a partition ``edges_mm`` of [0, r_max] (the Haar functions of the paper's
+Table 2 are sums of such boxes), so the precompute needs only the per-annulus
 sums of irradiance times area
 
     T_cell[o, j] = sum over vertices i with e_j <= |x_o - x_i| < e_{j+1} of E_i A_i
@@ -801,6 +801,15 @@ def load_transport(path: str | os.PathLike, *, key: str | None = None) -> Transp
     p = Path(path)
     what = f"transport cache {str(p)!r}"
     try:
+        with open(p, "rb") as fh:
+            head = fh.read(4)
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        raise CorruptCacheError(f"{what} cannot be read: {exc.strerror or exc}") from None
+    if head != b"PK\x03\x04":
+        raise CorruptCacheError(f"{what} is corrupted (not an .npz archive: another kind of file); delete it to recompute")
+    try:
         with open(p, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             names = set(z.files)
             need = {"cells", "edges_mm", "irradiance", "visibility", "meta"}
@@ -813,10 +822,7 @@ def load_transport(path: str | os.PathLike, *, key: str | None = None) -> Transp
     except FileNotFoundError:
         raise
     except (OSError, ValueError, EOFError, KeyError, TypeError, AttributeError, zipfile.BadZipFile) as exc:
-        raise CorruptCacheError(
-            f"{what} is corrupted ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
-            "delete it to recompute"
-        ) from None
+        raise CorruptCacheError(f"{what} is corrupted ({_unreadable_reason(exc)}); delete it to recompute") from None
     if not isinstance(meta, dict) or meta.get("format") != TRANSPORT_FORMAT:
         fmt = meta.get("format") if isinstance(meta, dict) else None
         raise CorruptCacheError(f"{what} has format {fmt!r}, expected {TRANSPORT_FORMAT!r}; delete it to recompute")
@@ -848,6 +854,22 @@ def load_transport(path: str | os.PathLike, *, key: str | None = None) -> Transp
     if key is not None and t.key != key:
         raise StaleCacheError(f"{what} was computed for other inputs (key {t.key[:12]}..., expected {key[:12]}...)")
     return t
+
+
+def _unreadable_reason(exc: Exception) -> str:
+    """Why a cache file could not be read, in words about the file rather than numpy's or zipfile's."""
+    import zipfile
+
+    text = str(exc)
+    if isinstance(exc, (zipfile.BadZipFile, EOFError)):
+        return "not a complete .npz archive: truncated, or another kind of file"
+    if isinstance(exc, UnicodeDecodeError) or isinstance(exc, json.JSONDecodeError):
+        return "its metadata is not readable text"
+    if isinstance(exc, ValueError) and "pickle" in text:
+        return "it holds Python objects, which layerlux never writes"
+    if isinstance(exc, OSError):
+        return f"cannot be read: {exc.strerror or text}"
+    return f"its arrays cannot be read ({type(exc).__name__})"
 
 
 def default_cache_dir() -> Path:

@@ -203,7 +203,7 @@ H, W = SMALL["size_px"][1], SMALL["size_px"][0]
     [
         (lambda d: d["sample"].update(file="nothere.npy"), None, "does not exist"),
         (None, {"sample.npy": lambda p: p.write_bytes(b"not an array")}, "not a readable .npy"),
-        (None, {"sample.npy": _npy(np.ones((H, W), np.float32))}, "RGB image"),
+        (None, {"sample.npy": _npy(np.ones((H, W), np.float32))}, r"must hold an \(H, W, 3\) array"),
         (None, {"sample.npy": _npy(np.zeros((H, W, 3), np.float32))}, "black"),
         (lambda d: d["camera"].update(saturation_level=1.0, black_level=0.0), None, "saturated everywhere"),
         (lambda d: d["sample"].update(exposure_s="fast"), None, "exposure_s must be a number"),
@@ -213,9 +213,9 @@ H, W = SMALL["size_px"][1], SMALL["size_px"][0]
         (lambda d: d["white"].pop("reflectance"), None, "reflectance is missing"),
         (lambda d: d.update(pixel_pitch_mm=0.1), None, "exactly one of 'board' .* or 'pixel_pitch_mm' .*; got both"),
         (lambda d: d.pop("board"), None, "exactly one of 'board' .* or 'pixel_pitch_mm' .*; got neither"),
-        (lambda d: (d.pop("board"), d.update(pixel_pitch_mm=-0.1)), None, "pixel_pitch_mm must be > 0 mm"),
-        (lambda d: d.update(sample_eta="1.5"), None, "sample_eta must be a number > 0"),
-        (lambda d: d.update(sample_eta=0.0), None, "sample_eta must be > 0"),
+        (lambda d: (d.pop("board"), d.update(pixel_pitch_mm=-0.1)), None, r"pixel_pitch_mm must be in \(0, 10\] mm"),
+        (lambda d: d.update(sample_eta="1.5"), None, r"sample_eta must be a number in \[1, 4\]"),
+        (lambda d: d.update(sample_eta=0.0), None, r"sample_eta must be in \[1, 4\]"),
         (lambda d: d.update(dark={"bracket": [{"file": "flat.npy", "exposure_s": 1.0}, {"file": "flat.npy", "exposure_s": 2.0}]}),
          None, "dark.bracket must have the sample's exposures"),  # fmt: skip
         (lambda d: d.update(dark={"file": "board.png"}), None, "dark frames .* differ in size|RGB image"),

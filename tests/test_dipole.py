@@ -36,7 +36,7 @@ def test_integral_equals_closed_form_total(albedo, eta):
 
 
 def test_closed_form_transform_inverts_to_profile():
-    # physics_notes.md: the inverse transform of the closed-form F(k) reproduces
+    # an identity: the inverse Hankel transform of the dipole's closed-form F(k) reproduces
     # the profile.  By the fast QFHT this is limited by the transform's own
     # error (~1e-5 of the peak with a 4096-point grid).
     layer = Layer([0.0021, 0.0041, 0.0071], [2.19, 2.62, 3.0], 1.5, np.inf)

@@ -94,7 +94,7 @@ def test_view_and_surface_edits(state):
         (st.SetLayerParam(0, "sigma_a", [1.0, 2.0]), ["sigma_a", "3 numbers"]),
         (st.SetLayerParam(0, "sigma_a", "red"), ["sigma_a", "must be a number"]),
         (st.SetLayerParam(0, "sigma_a", 0.1, channel=3), ["channel", "0, 1, 2"]),
-        (st.SetLayerParam(0, "eta", 0.0), ["eta", "> 0"]),
+        (st.SetLayerParam(0, "eta", 0.0), ["eta", "[1, 4]"]),
         (st.SetLayerParam(0, "eta", math.nan), ["eta", "finite"]),
         (st.SetLayerParam(0, "thickness", -0.1), ["thickness", "> 0"]),
         (st.SetLayerParam(0, "thickness", None), ["semi-infinite", "only the bottom"]),

@@ -65,7 +65,7 @@ def test_unreadable_profile(tmp_path, capsys):
     bad.write_text("{not json")
     out = tmp_path / "m.json"
     assert main(["fit", str(bad), "--out", str(out)]) == 2
-    assert "cannot be read" in capsys.readouterr().err
+    assert "is not valid JSON" in capsys.readouterr().err
     assert not out.exists()
 
 

@@ -128,17 +128,34 @@ def test_the_default_light_stays_when_the_camera_moves(tmp_path, small_bunny):
     assert light == [ln for ln in moved.stdout.splitlines() if ln.startswith("light:")]
 
 
-@pytest.mark.parametrize("field, value", [("sigma_a", 1e300), ("sigma_s_prime", 1e300), ("eta", 1e6)])
-def test_a_material_with_no_profile_to_render_is_named(tmp_path, field, value):
-    # numerically extreme but valid coefficients: the profile has no extent, so the basis has no radius;
-    # the error names the material and its coefficients (it used to say only "r_max_mm must be > 0")
+def _render_odd(tmp_path, field, value):
+    """Render the bunny in a half-space named "odd" whose ``field`` is ``value`` (eta, or all channels)."""
     layer = {"name": "odd", "sigma_a": [0.01] * 3, "sigma_s_prime": [1.0] * 3, "eta": 1.4, "g": 0.0,
              "thickness_mm": None}  # fmt: skip
     layer[field] = value if field == "eta" else [value] * 3
     mat = tmp_path / "m.json"
     mat.write_text(json.dumps({"format": "layerlux.material/1", "layers": [layer]}))
-    out = run("render", str(BUNNY), "--material", str(mat), "--out", str(tmp_path / "x.png"), "--size", "32x24",
-              *FAST)  # fmt: skip
+    return run("render", str(BUNNY), "--material", str(mat), "--out", str(tmp_path / "x.png"), "--size", "32x24",
+               *FAST)  # fmt: skip
+
+
+@pytest.mark.parametrize("field, value", [("sigma_a", 1e300), ("sigma_s_prime", 1e300), ("eta", 1e6)])
+def test_a_material_out_of_range_is_named(tmp_path, field, value):
+    # beyond what a layer may have (it used to reach the renderer and say only "r_max_mm must be > 0"):
+    # refused where the file is read, naming the file and the field
+    out = _render_odd(tmp_path, field, value)
+    assert out.returncode == 2 and not (tmp_path / "x.png").exists(), out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "m.json" in lines[0] and field in lines[0], out.stderr
+
+
+@pytest.mark.parametrize("field, value", [("sigma_a", 1e5), ("sigma_s_prime", 1e5), ("eta", 4.0)])
+def test_a_material_at_the_limits_renders_or_is_named(tmp_path, field, value):
+    # the extreme values a layer may have: a picture with finite pixels, or one line naming the material
+    out = _render_odd(tmp_path, field, value)
+    if out.returncode == 0:
+        assert (tmp_path / "x.png").exists()
+        return
     assert out.returncode == 2 and not (tmp_path / "x.png").exists(), out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "material odd" in lines[0] and "Traceback" not in out.stderr, out.stderr

@@ -28,13 +28,14 @@ def test_vanishing_thickness_is_the_bare_interfaces():
     # d -> 0 with eta = 1 on both sides: nothing reflected, everything through;
     # with a mismatched bottom face, the collimated beam's echo is the normal
     # Fresnel reflectance, transmitted back out through the top.
-    R, T = thin_layer.totals(Layer(0.1, 1.0, 1.0, 1e-9), eta_top=1.0, eta_bottom=1.0)
-    np.testing.assert_allclose(R, 0.0, atol=1e-8)
-    np.testing.assert_allclose(T, 1.0, atol=1e-8)
+    # (1 nm, the thinnest layer there is: optical thickness 1.1e-6, so the limits hold to ~1e-6)
+    R, T = thin_layer.totals(Layer(0.1, 1.0, 1.0, 1e-6), eta_top=1.0, eta_bottom=1.0)
+    np.testing.assert_allclose(R, 0.0, atol=2e-6)
+    np.testing.assert_allclose(T, 1.0, atol=2e-6)
     eta = 1.5
-    R, _ = thin_layer.totals(Layer(0.1, 1.0, eta, 1e-9), eta_top=eta, eta_bottom=eta)
+    R, _ = thin_layer.totals(Layer(0.1, 1.0, eta, 1e-6), eta_top=eta, eta_bottom=eta)
     rho = ((eta - 1) / (eta + 1)) ** 2
-    np.testing.assert_allclose(R, (1 - rho) * rho / (1 - rho**2), rtol=1e-6)
+    np.testing.assert_allclose(R, (1 - rho) * rho / (1 - rho**2), rtol=2e-5)
 
 
 def test_thick_diffuse_limit_is_kubelka_munk():

@@ -47,12 +47,18 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from ._common import discard_pending, user_path_error
+
     try:
         return int(args.func(args) or 0)
     except (ValueError, CLIError, OSError) as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        text = user_path_error(exc) if isinstance(exc, OSError) else str(exc)
+        msg = text.splitlines()[0] if text else type(exc).__name__
         print(f"layerlux {args.command}: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"layerlux {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        # outputs of a command that did not finish are removed; those it committed stay
+        discard_pending()

@@ -23,6 +23,27 @@ def add_material_args(p) -> None:
     p.add_argument("--preset", choices=preset_names(), help="a Jensen et al. 2001 material as a half-space")
 
 
+#: the most Monte Carlo photon packets a channel (2e9 take about an hour a channel of a typical material here)
+MAX_PHOTONS = 2_000_000_000
+#: the longest Monte Carlo run a command starts, by the estimate below, s
+MAX_MC_SECONDS = 24 * 3600.0
+
+
+def check_mc_work(stack, photons: int) -> None:
+    """Say how long a Monte Carlo run of ``photons`` packets a channel will take when that is more
+    than a minute, and refuse one estimated at more than a day, naming --photons."""
+    from layerlux.profiles import layered_mc
+
+    seconds = 3 * layered_mc.events_estimate(stack, photons) / layered_mc.EVENTS_PER_SECOND
+    if not math.isfinite(seconds):
+        return  # a non-absorbing half-space, which the Monte Carlo itself refuses by name
+    if seconds > MAX_MC_SECONDS:
+        raise ValueError(f"--photons {photons}: this material would take about {seconds / 3600:.3g} hours of Monte "
+                         f"Carlo (over the {MAX_MC_SECONDS / 3600:g} a command starts); use fewer photons")  # fmt: skip
+    if seconds > 60:
+        print(f"Monte Carlo: about {seconds / 60:.0f} minutes for {photons} photons a channel", file=sys.stderr, flush=True)
+
+
 def load_material(args):
     """The LayerStack the command's MATERIAL.json or --preset names."""
     from layerlux.profiles import LayerStack
@@ -37,7 +58,7 @@ def load_material(args):
 
 
 def check_output_path(path: str | None, suffixes: tuple[str, ...], option: str) -> Path | None:
-    """Validate an output path before any work is done (so nothing is half made)."""
+    """Validate an output path's form before any work is done (see :class:`Outputs` for writability)."""
     if path is None:
         return None
     p = Path(path)
@@ -46,6 +67,137 @@ def check_output_path(path: str | None, suffixes: tuple[str, ...], option: str) 
     if p.exists() and p.is_dir():
         raise ValueError(f"{option} {path!r} is a directory")
     return p
+
+
+#: temporary output name -> (option, the user's path), for every Outputs not yet committed
+_PENDING: dict[str, tuple[str, Path]] = {}
+#: folders made for outputs not yet committed
+_PENDING_DIRS: list[Path] = []
+
+
+class Outputs:
+    """A command's output files, written all together or not at all.
+
+    :meth:`add` checks an output path and reserves a hidden temporary file
+    beside it straight away, so an unwritable folder is an error before any
+    work; the command writes to :meth:`temp` and :meth:`commit` renames every
+    file into place at the end.  If the command fails instead,
+    :func:`discard_pending` (called by the CLI's ``main``) deletes the
+    temporaries, so no output of a failed run remains and an existing file of
+    the same name is left as it was.
+    """
+
+    def __init__(self) -> None:
+        self._files: list[tuple[str, Path, Path]] = []  # (option, target, temporary)
+        self._made: list[Path] = []  # folders made for the outputs, removed again if the run fails
+
+    def add(self, path: str | None, suffixes: tuple[str, ...], option: str) -> Path | None:
+        """Check ``path`` (None: not asked for) and reserve its temporary; returns the target path."""
+        import os
+        import tempfile
+
+        from layerlux.profiles.layer import _default_file_mode
+
+        target = check_output_path(path, suffixes, option)
+        if target is None:
+            return None
+        folder = target.parent
+        missing = [d for d in (folder, *folder.parents) if not d.exists()]
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            self._made.extend(missing)  # deepest first
+            _PENDING_DIRS.extend(missing)
+            fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix, dir=folder)
+        except OSError as exc:
+            raise ValueError(f"{option} {path!r}: cannot write into {str(folder)!r}: {exc.strerror or exc}") from None
+        os.close(fd)
+        os.chmod(tmp, _default_file_mode())
+        self._files.append((option, target, Path(tmp)))
+        _PENDING[tmp] = (option, target)
+        return target
+
+    def temp(self, target: Path) -> Path:
+        """The temporary file to write for ``target`` (a path :meth:`add` returned)."""
+        for _, t, tmp in self._files:
+            if t == target:
+                return tmp
+        raise KeyError(target)
+
+    def commit(self, *, report: bool = True) -> None:
+        """Rename every output into place (printing 'wrote PATH'), once all are written."""
+        import os
+
+        for option, target, tmp in self._files:
+            if tmp.stat().st_size == 0:
+                raise ValueError(f"{option} {str(target)!r}: nothing was written")
+        for option, target, tmp in self._files:
+            try:
+                os.replace(tmp, target)
+            except OSError as exc:
+                raise ValueError(f"{option} {str(target)!r}: cannot write: {exc.strerror or exc}") from None
+            _PENDING.pop(str(tmp), None)
+            if report:
+                print(f"wrote {target}")
+        self._files = []
+        for d in self._made:
+            if d in _PENDING_DIRS:
+                _PENDING_DIRS.remove(d)
+        self._made = []
+
+    def discard(self) -> None:
+        """Delete the temporaries of a run that failed, and the folders made for them if empty."""
+        for _, _, tmp in self._files:
+            _PENDING.pop(str(tmp), None)
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
+        self._files = []
+        _remove_empty(self._made)
+        self._made = []
+
+    def __enter__(self) -> "Outputs":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.discard()
+
+
+def discard_pending() -> None:
+    """Delete every temporary output of an Outputs not committed (a failed command), and the
+    folders made for them where they are empty."""
+    for tmp in list(_PENDING):
+        _PENDING.pop(tmp, None)
+        try:
+            Path(tmp).unlink()
+        except OSError:
+            pass
+    _remove_empty(list(_PENDING_DIRS))
+    _PENDING_DIRS.clear()
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for d in folders:  # deepest first
+        try:
+            d.rmdir()
+        except OSError:
+            pass  # not empty (something else was put there) or already gone
+
+
+def user_path_error(exc: OSError) -> str:
+    """An OSError's message with a temporary output's name replaced by the user's path and option."""
+    for name in (getattr(exc, "filename", None), getattr(exc, "filename2", None)):
+        if name is not None and str(name) in _PENDING:
+            option, target = _PENDING[str(name)]
+            return f"{option} {str(target)!r}: cannot write: {exc.strerror or exc}"
+    text = str(exc)
+    for tmp, (option, target) in _PENDING.items():
+        if tmp in text:
+            return f"{option} {str(target)!r}: " + text.replace(tmp, str(target))
+    return text
 
 
 def parse_size(text: str, *, minimum: int = 1) -> tuple[int, int]:
@@ -164,7 +316,12 @@ def check_scene_options(args) -> float | None:
 
 
 class Progress:
-    """A one-line progress bar on stderr for work that takes more than a second."""
+    """Progress on stderr for work that takes more than a second.
+
+    On a terminal, one bar redrawn in place (``\r``); elsewhere (a log file,
+    a pipe) one line at every tenth of the work instead, so a log is not one
+    endless line.
+    """
 
     def __init__(self, total: float, label: str, *, stream=None, min_interval: float = 0.2):
         self.total = max(float(total), 1e-300)
@@ -174,23 +331,47 @@ class Progress:
         self.t0 = time.perf_counter()
         self._last = 0.0
         self.done = 0.0
+        isatty = getattr(self.stream, "isatty", None)
+        self.terminal = bool(isatty and isatty())
+        self._decile = -1  # the last tenth reported on a non-terminal
+
+    def _text(self, frac: float, now: float) -> str:
+        bar = "#" * int(30 * frac)
+        elapsed = now - self.t0
+        left = f", ~{elapsed * (1 - frac) / frac:5.1f}s left" if frac > 0 else ""
+        return f"{self.label} [{bar:<30}] {100 * frac:5.1f}%  {elapsed:6.1f}s elapsed{left}"
 
     def update(self, done: float) -> None:
         self.done = done
         now = time.perf_counter()
+        frac = min(max(done / self.total, 0.0), 1.0)
+        if not self.terminal:
+            decile = int(10 * frac + 1e-9)
+            if decile > self._decile:
+                self._decile = decile
+                self._last = now
+                self.stream.write(self._text(frac, now) + "\n")
+                self.stream.flush()
+            return
         if now - self._last < self.min_interval and done < self.total:
             return
         self._last = now
-        frac = min(done / self.total, 1.0)
-        bar = "#" * int(30 * frac)
-        elapsed = now - self.t0
-        left = f", ~{elapsed * (1 - frac) / frac:5.1f}s left" if frac > 0 else ""
-        self.stream.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}%  {elapsed:6.1f}s elapsed{left}")
+        self.stream.write("\r" + self._text(frac, now))
         self.stream.flush()
 
     def close(self) -> None:
-        if self._last == 0.0 or self.done < self.total:
+        """End the bar: at 100% when the work finished, where it stopped when an error is unwinding
+        (``close`` is called from ``finally`` blocks)."""
+        failed = sys.exc_info()[0] is not None
+        if not failed and (self._last == 0.0 or self.done < self.total):
             self._last = 0.0  # force the final 100% line, once
             self.update(self.total)
-        self.stream.write("\n")
+        elif failed:
+            if self._last == 0.0:
+                return  # nothing was drawn: the error is the only line
+            if not self.terminal:
+                frac = min(max(self.done / self.total, 0.0), 1.0)
+                self.stream.write(self._text(frac, time.perf_counter()).split("%")[0] + "% (stopped)\n")
+        if self.terminal:
+            self.stream.write("\n")
         self.stream.flush()

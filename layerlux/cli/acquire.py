@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import warnings
 
-from ._common import Progress, atomic_path, check_output_path
+from ._common import Outputs, Progress
 
 #: printed for a profile measured without a white reference
 RELATIVE_NOTICE = "relative profile (no white reference): scale unknown"
@@ -34,6 +34,9 @@ def register(sub) -> None:
     p.add_argument("--plot", metavar="profile.png",
                    help="write a diagnostic plot: the image (log scale) with the centre and rings, and the profile")  # fmt: skip
     p.add_argument("--r-max", type=float, metavar="MM", help="outer radius of the profile (default: as far as the frame allows)")
+    p.add_argument("--allow-outside", action="store_true",
+                   help="let the capture name images outside its own folder (by default a path that leads out of "
+                   "it, directly or through a symbolic link, is refused)")  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -44,11 +47,12 @@ def run(args) -> int:
     from layerlux.acquire import Capture, measure_with_image
     from layerlux.acquire.plot import plot_profile
 
-    out = check_output_path(args.out, (".json",), "--out")
-    plot = check_output_path(args.plot, (".png",), "--plot")
+    outputs = Outputs()
+    out = outputs.add(args.out, (".json",), "--out")
+    plot = outputs.add(args.plot, (".png",), "--plot")
     if args.r_max is not None and not (math.isfinite(args.r_max) and args.r_max > 0):
         raise ValueError(f"--r-max must be a positive number of mm, got {args.r_max}")
-    cap = Capture.from_json(args.capture)
+    cap = Capture.from_json(args.capture, allow_outside=args.allow_outside)
     if args.r_max is not None:
         cap = dataclasses.replace(cap, analysis=dataclasses.replace(cap.analysis, r_max_mm=args.r_max))
 
@@ -81,11 +85,8 @@ def run(args) -> int:
     print(f"{prof.n_bins} bins, r = {prof.r_lo_mm[0]:.4g} .. {prof.r_hi_mm[-1]:.4g} mm")
     label = "total in range" if prof.absolute else "total in range (relative, normalised to mean 1)"
     print(f"{label} (R, G, B): " + ", ".join(f"{v:.5f}" for v in prof.total_in_range))
-    with atomic_path(out) as tmp:
-        prof.to_json(tmp)
-    print(f"wrote {out}")
+    prof.to_json(outputs.temp(out))
     if plot is not None:
-        with atomic_path(plot) as tmp:
-            plot_profile(tmp, prof, title=cap.name, image=m.image, valid=m.valid, plane=m.plane)
-        print(f"wrote {plot}")
+        plot_profile(outputs.temp(plot), prof, title=cap.name, image=m.image, valid=m.valid, plane=m.plane)
+    outputs.commit()
     return 0

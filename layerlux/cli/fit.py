@@ -14,7 +14,7 @@ from pathlib import Path
 from layerlux.fit.choices import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS, MIN_SNR
 from layerlux.profiles.choices import RADIANCE_MODELS, SOURCES
 
-from ._common import Progress, atomic_path, check_output_path
+from ._common import Outputs, Progress, atomic_path
 
 #: exit status of a fit that ran but did not converge: nothing written (bad input is 2, as everywhere)
 EXIT_NOT_CONVERGED = 1
@@ -169,20 +169,23 @@ def _fit_one(path: str, options: dict, progress=None):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res = fit_profile(profile, input_path=str(path), progress=progress, **options)
-    texts = [str(w.message) for w in caught if issubclass(w.category, UserWarning)]
+    # the fit's own notes are in its summary already ("note: ..."): the rest once each, in order
+    texts = list(dict.fromkeys(str(w.message) for w in caught if issubclass(w.category, UserWarning)))
+    texts = [t for t in texts if t not in res.warnings]
     return res, texts
 
 
 def run(args) -> int:
     if len(args.profiles) > 1 or args.out_dir is not None:
         return _run_batch(args)
-    out = check_output_path(args.out, (".json",), "--out")
-    plot = check_output_path(args.plot, (".png",), "--plot")
-    if out is None:
+    if args.out is None:
         raise ValueError("--out material.json is required (or --out-dir DIR for a batch)")
     if args.plots:
         raise ValueError("--plots is for a batch (--out-dir); use --plot fit.png for one profile")
     options = _options(args)
+    outputs = Outputs()
+    out = outputs.add(args.out, (".json",), "--out")
+    plot = outputs.add(args.plot, (".png",), "--plot")
     bar: list[Progress] = []
 
     def progress(f):  # the bar appears once the input has been checked
@@ -201,12 +204,10 @@ def run(args) -> int:
     if res.status in ("not converged", "failed"):
         print(f"layerlux fit: error: the fit did not converge: {res.message}; nothing written", file=sys.stderr)
         return EXIT_NOT_CONVERGED
-    res.to_json(out)
-    print(f"wrote {out}")
+    res.to_json(outputs.temp(out))
     if plot is not None:
-        with atomic_path(plot) as tmp:
-            res.plot(tmp)
-        print(f"wrote {plot}")
+        res.plot(outputs.temp(plot))
+    outputs.commit()
     if not res.success:
         print(f"layerlux fit: warning: {res.message} (written with status {res.status!r})", file=sys.stderr)
         return EXIT_NOT_ACCEPTED

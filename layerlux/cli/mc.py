@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from ._common import Progress, add_material_args, atomic_path, check_output_path, load_material
+from ._common import MAX_PHOTONS, Outputs, Progress, add_material_args, check_mc_work, load_material
 
 CHANNELS = ("R", "G", "B")
 
@@ -51,10 +51,11 @@ def run(args) -> int:
 
     # everything the user can get wrong is checked before the (possibly long) run,
     # so a bad option never leaves a half-finished output behind
-    out = check_output_path(args.out, (".json",), "--out")
-    plot = check_output_path(args.plot, (".png",), "--plot")
-    if args.photons < 1:
-        raise ValueError(f"--photons must be an integer >= 1, got {args.photons}")
+    outputs = Outputs()
+    out = outputs.add(args.out, (".json",), "--out")
+    plot = outputs.add(args.plot, (".png",), "--plot")
+    if not 1 <= args.photons <= MAX_PHOTONS:
+        raise ValueError(f"--photons must be an integer in [1, {MAX_PHOTONS:.0e}], got {args.photons}")
     if args.seed < 0:
         raise ValueError(f"--seed must be an integer >= 0, got {args.seed}")
     if args.r_max is not None and not (math.isfinite(args.r_max) and args.r_max > 0):
@@ -66,6 +67,7 @@ def run(args) -> int:
     stack = load_material(args)
 
     print(f"material: {stack.label}")
+    check_mc_work(stack, args.photons)
     bar = Progress(1.0, "mc")
     try:
         res = montecarlo.simulate(
@@ -109,12 +111,10 @@ def run(args) -> int:
         )
 
     if out is not None:
-        res.to_json(out)  # atomic: temp file beside it, then rename
-        print(f"wrote {out}")
+        res.to_json(outputs.temp(out))
     if plot is not None:
-        with atomic_path(plot) as tmp:
-            plot_mc(tmp, res)
-        print(f"wrote {plot}")
+        plot_mc(outputs.temp(plot), res)
+    outputs.commit()
     return 0
 
 

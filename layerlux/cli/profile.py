@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from layerlux import profiles  # a lazy package: the physics is imported by run()
 
-from ._common import add_material_args, atomic_path, check_output_path, load_material
+from ._common import Outputs, add_material_args, load_material
 
 CHANNELS = ("R", "G", "B")
 
@@ -59,15 +59,20 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+#: the most radii --samples may ask for (a million radii is a 100 MB CSV)
+MAX_SAMPLES = 1_000_000
+
+
 def run(args) -> int:
     import numpy as np
 
     from layerlux.profiles.wavelet import choose_r_max, make_basis
 
-    out = check_output_path(args.out, (".csv",), "--out")
-    plot = check_output_path(args.plot, (".png",), "--plot")
-    if args.samples < 2:
-        raise ValueError(f"--samples must be >= 2, got {args.samples}")
+    outputs = Outputs()
+    out = outputs.add(args.out, (".csv",), "--out")
+    plot = outputs.add(args.plot, (".png",), "--plot")
+    if not 2 <= args.samples <= MAX_SAMPLES:
+        raise ValueError(f"--samples must be an integer in [2, {MAX_SAMPLES}], got {args.samples}")
     if args.r_max is not None and not (np.isfinite(args.r_max) and args.r_max > 0):
         raise ValueError(f"--r-max must be a positive number of mm, got {args.r_max}")
     if args.basis is not None and not (1 <= args.basis <= 256):
@@ -143,6 +148,9 @@ def run(args) -> int:
         approx = np.zeros_like(R)
         approx[:, inside] = basis.reconstruct(coeffs, r[inside])
 
+    for name, arr in [("R", R), ("T", T)] + [(n, a) for n, a, _ in extra_cols]:
+        if arr is not None and not np.all(np.isfinite(arr)):
+            raise ValueError(f"material {stack.label}: {name}(r) is not finite for these coefficients; nothing written")
     if out is not None:
         cols = [r] + list(R) + (list(T) if finite else []) + (list(approx) if approx is not None else [])
         header = "r_mm," + ",".join(f"R_{c}_per_mm2" for c in "rgb")
@@ -154,16 +162,13 @@ def run(args) -> int:
             cols += list(arr)
             header += "," + ",".join(f"{name}_{c}_per_mm2" for c in "rgb")
         footer = "model: " + "; ".join(f"layer {i + 1}: {_channels_text(u)}" for i, u in enumerate(used))
-        with atomic_path(out) as tmp:
-            np.savetxt(tmp, np.column_stack(cols), delimiter=",", header=header, comments="", fmt="%.9g",
-                       footer="# " + footer)  # fmt: skip
-        print(f"wrote {out}")
+        np.savetxt(outputs.temp(out), np.column_stack(cols), delimiter=",", header=header, comments="",
+                   fmt="%.9g", footer="# " + footer)  # fmt: skip
     if plot is not None:
-        with atomic_path(plot) as tmp:
-            extra = [(f"{args.basis_kind} {args.basis}", approx, ":")] if approx is not None else []
-            extra += [(name.replace("_", " "), arr, ls) for name, arr, ls in extra_cols]
-            plot_profile(tmp, stack, r, R, T, extra=extra, model=_channels_text(used[0]))
-        print(f"wrote {plot}")
+        extra = [(f"{args.basis_kind} {args.basis}", approx, ":")] if approx is not None else []
+        extra += [(name.replace("_", " "), arr, ls) for name, arr, ls in extra_cols]
+        plot_profile(outputs.temp(plot), stack, r, R, T, extra=extra, model=_channels_text(used[0]))
+    outputs.commit()
     return 0
 
 

@@ -14,10 +14,9 @@ import time
 from layerlux.profiles.presets import preset_names
 
 from ._common import (
+    Outputs,
     Progress,
     add_scene_args,
-    atomic_path,
-    check_output_path,
     check_scene_options,
     display_budget,
     load_material,
@@ -85,7 +84,6 @@ def run(args) -> int:
     from layerlux.render.lighting import DirectionalLight
 
     # -- validate everything before any work -------------------------------------------------
-    out = check_output_path(args.out, (".png", ".exr"), "--out")
     size = parse_size(args.size, minimum=1)
     if isinstance(args.supersample, bool) or not (1 <= args.supersample <= 8):
         raise ValueError(f"--supersample must be an integer in 1..8 (samples a pixel along each axis), got "
@@ -105,6 +103,8 @@ def run(args) -> int:
     environment = load_environment(args.env) if args.env else None
     if args.cache and args.no_cache:
         raise ValueError("give --cache or --no-cache, not both")
+    outputs = Outputs()
+    out = outputs.add(args.out, (".png", ".exr"), "--out")
 
     # -- mesh ----------------------------------------------------------------------------
     t0 = time.perf_counter()
@@ -190,6 +190,8 @@ def run(args) -> int:
         display = None
         if budget is not None:
             display = display_mesh(mesh, budget, cache=cache)
+            if display.cache_note:
+                print(f"  note: {display.cache_note}")
             print(f"display: {display.n_faces} of {mesh.n_faces} triangles drawn ({display.n_vertices} vertices)")
         ss = args.supersample
         with Renderer(
@@ -214,13 +216,16 @@ def run(args) -> int:
     finally:
         ctx.release()
 
-    with atomic_path(out) as tmp:
-        if out.suffix.lower() == ".exr":
-            write_exr(tmp, image)
-        else:
-            rgb, exposure = tonemap(image, exposure=args.exposure)
-            write_png(tmp, rgb)
-            print(f"exposure: {exposure:.4g}")
+    if not np.all(np.isfinite(image)):
+        raise ValueError(f"material {stack.label}: the picture has non-finite pixels; nothing written")
+    tmp = outputs.temp(out)
+    if out.suffix.lower() == ".exr":
+        write_exr(tmp, image)
+    else:
+        rgb, exposure = tonemap(image, exposure=args.exposure)
+        write_png(tmp, rgb)
+        print(f"exposure: {exposure:.4g}")
+    outputs.commit(report=False)
     print(f"wrote {out} ({time.perf_counter() - t0:.1f} s in all)")
     return 0
 

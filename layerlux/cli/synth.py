@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ._common import Progress, add_material_args, load_material
+from ._common import MAX_PHOTONS, Progress, add_material_args, check_mc_work, load_material
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -27,8 +27,8 @@ def _size(text: str) -> tuple[int, int]:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise ValueError(f"--size must be WIDTHxHEIGHT in pixels, e.g. 640x480, got {text!r}") from None
-    if not (32 <= w <= 20000 and 32 <= h <= 20000):
-        raise ValueError(f"--size must be between 32 and 20000 pixels a side, got {text!r}")
+    if not (32 <= w <= 8192 and 32 <= h <= 8192):
+        raise ValueError(f"--size must be between 32 and 8192 pixels a side, got {text!r}")
     return w, h
 
 
@@ -37,6 +37,8 @@ def _pair(text: str, option: str) -> tuple[float, float]:
         a, b = (float(v) for v in text.split(","))
     except ValueError:
         raise ValueError(f"{option} must be two numbers DX,DY, got {text!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f"{option} must be two finite numbers DX,DY, got {text!r}")
     return a, b
 
 
@@ -78,14 +80,18 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from layerlux.acquire import synthetic as sy
+    from layerlux.profiles.layer import ETA_RANGE
 
     size = _size(args.size)
     offset = _pair(args.offset, "--offset")
     for name, v in (("--pitch", args.pitch), ("--beam-radius", args.beam_radius)):
-        if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be a positive number of mm, got {v}")
-    if args.photons < 1000:
-        raise ValueError(f"--photons must be an integer >= 1000, got {args.photons}")
+        if not (math.isfinite(v) and 0 < v <= 10.0):
+            raise ValueError(f"{name} must be a number of mm in (0, 10], got {v}")
+    if not 1000 <= args.photons <= MAX_PHOTONS:
+        raise ValueError(f"--photons must be an integer in [1000, {MAX_PHOTONS:.0e}], got {args.photons}")
+    if not (math.isfinite(args.theta_max) and 0 < args.theta_max <= 90
+            and abs(90.0 / args.theta_max - round(90.0 / args.theta_max)) < 1e-9):
+        raise ValueError(f"--theta-max must divide 90 degrees (e.g. 5, 15, 30, 90), got {args.theta_max:g}")
     if args.seed < 0:
         raise ValueError(f"--seed must be an integer >= 0, got {args.seed}")
     if args.saturate is not None and not (0 < args.saturate < 1):
@@ -103,8 +109,9 @@ def run(args) -> int:
             eta = float(args.eta)
         except ValueError:
             eta = math.nan
-        if not (math.isfinite(eta) and eta > 0):
-            raise ValueError(f"--eta must be a refractive index > 0 (or no value: the material's), got {args.eta!r}")
+        if not (math.isfinite(eta) and ETA_RANGE[0] <= eta <= ETA_RANGE[1]):
+            raise ValueError(f"--eta must be a refractive index in [{ETA_RANGE[0]:g}, {ETA_RANGE[1]:g}] (or no value: "
+                             f"the material's), got {args.eta!r}")  # fmt: skip
     out = Path(args.out_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ValueError(f"--out-dir {out} exists and is not an empty folder")
@@ -121,6 +128,7 @@ def run(args) -> int:
     dr = args.pitch / 2.0
     print(f"material: {stack.label}")
     if args.source == "montecarlo":
+        check_mc_work(stack, args.photons)
         bar = Progress(1.0, "mc")
         try:
             app = sy.appearance_montecarlo(stack, args.photons, seed=args.seed, r_max_mm=r_far, dr_mm=dr,
