@@ -83,9 +83,14 @@ MAX_PITCH_MM = 10.0
 
 
 def _num(v: Any, where: str, *, lo: float | None = None, lo_open: bool = False, hi: float | None = None, unit: str = "") -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+    try:
+        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(float(v))
+    except OverflowError:  # an integer beyond any float
+        ok = False
+    if not ok:
         rng = _range_text(lo, lo_open, hi)
-        raise ValueError(f"{where} must be a number{rng}{unit}, got {v!r}")
+        text = repr(v) if len(repr(v)) <= 40 else repr(v)[:37] + "..."
+        raise ValueError(f"{where} must be a number{rng}{unit}, got {text}")
     x = float(v)
     if (lo is not None and (x <= lo if lo_open else x < lo)) or (hi is not None and x > hi):
         raise ValueError(f"{where} must be{_range_text(lo, lo_open, hi)}{unit}, got {v!r}")
@@ -289,7 +294,8 @@ class Camera:
         black = _rgb(d.get("black_level", 0.0), f"{w}.black_level")
         sat = d.get("saturation_level")
         if sat is not None:
-            sat = _num(sat, f"{w}.saturation_level", lo=0.0, lo_open=True)
+            # image values are float32 at most (EXR, .npy) or 8/16-bit integers
+            sat = _num(sat, f"{w}.saturation_level", lo=0.0, lo_open=True, hi=float(np.finfo(np.float32).max))
             if np.any(black >= sat):
                 raise ValueError(f"{w}.black_level must be below saturation_level ({sat:g}), got {black.tolist()}")
         return cls(resp, black, sat)

@@ -38,7 +38,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from layerlux.profiles.layer import read_json_file, write_text_atomic
+from layerlux.profiles.layer import ETA_RANGE, read_json_file, write_text_atomic
 
 from .calibrate import PlaneMap
 
@@ -351,13 +351,36 @@ def _nan_to_none(v):
     return None if isinstance(v, float) and not math.isfinite(v) else v
 
 
-def _ro(a, dtype=float) -> np.ndarray:
+def _ro(a, dtype=float, name: str = "array") -> np.ndarray:
     # C order always: a profile measured in memory and the same profile read back from its JSON
     # must be the same arrays, or sums over them round differently and a multi-modal fit can
     # land in another minimum (seen on the coated sample: Fortran-ordered arrays from the binning)
-    arr = np.array(a, dtype=dtype, order="C")
+    try:
+        raw = np.asarray(a)
+        if raw.dtype.kind not in "iufb" and not (raw.dtype == object and raw.size == 0):
+            raw = np.asarray(a, dtype=float)  # None (unknown) as NaN; strings refused here
+        if raw.dtype.kind == "b" or raw.dtype.kind not in "iuf":
+            raise TypeError
+        arr = np.array(raw, dtype=dtype, order="C")
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name} must be an array of numbers") from None
     arr.setflags(write=False)
     return arr
+
+
+def _scalar(value, name: str, *, lo: float, hi: float = math.inf, nan_ok: bool = False) -> float:
+    """A number field of a profile, in [lo, hi] (NaN allowed where it means "unknown")."""
+    try:
+        if isinstance(value, (bool, str, bytes)) or np.ndim(value) != 0:
+            raise TypeError
+        x = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name} must be a number, got {str(value)[:40]!r}") from None
+    if math.isnan(x) and nan_ok:
+        return x
+    if not (lo <= x <= hi):
+        raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {x:g}")
+    return x
 
 
 @dataclass(frozen=True, eq=False)
@@ -464,7 +487,7 @@ class RadialProfile:
         if len(n) != 1 or n[0] < 1:
             raise ValueError(f"r_mm must be a non-empty 1-D array, got shape {n}")
         for name in ("r_mm", "r_lo_mm", "r_hi_mm", "coverage"):
-            a = _ro(getattr(self, name))
+            a = _ro(getattr(self, name), name=name)
             if a.shape != n or not np.all(np.isfinite(a)):
                 raise ValueError(f"{name} must be finite with shape {n}, got {a.shape}")
             object.__setattr__(self, name, a)
@@ -475,32 +498,45 @@ class RadialProfile:
             i = int(outside[0])
             raise ValueError(f"r_mm must lie in its bin [r_lo_mm, r_hi_mm] (increasing with the bins): bin {i} has "
                              f"r_mm {self.r_mm[i]:g} outside [{self.r_lo_mm[i]:g}, {self.r_hi_mm[i]:g}]")  # fmt: skip
+        if np.any(self.coverage < 0) or np.any(self.coverage > 1):
+            raise ValueError("coverage must be a fraction in [0, 1] per bin")
         for name in ("value", "stderr"):
-            a = _ro(getattr(self, name))
+            a = _ro(getattr(self, name), name=name)
             if a.shape != (3,) + n or not np.all(np.isfinite(a)):
                 raise ValueError(f"{name} must be finite with shape (3, {n[0]}), got {a.shape}")
             object.__setattr__(self, name, a)
         if np.any(self.stderr < 0):
             raise ValueError("stderr must be >= 0")
-        c = _ro(self.count, np.int64)
-        if c.shape != n:
-            raise ValueError(f"count must have shape {n}, got {c.shape}")
+        c_float = _ro(self.count, float, name="count")
+        if c_float.shape != n:
+            raise ValueError(f"count must have shape {n}, got {c_float.shape}")
+        if not np.all(np.isfinite(c_float)) or np.any(c_float < 0) or np.any(c_float != np.round(c_float)) \
+                or np.any(c_float > 2**62):
+            raise ValueError("count must hold whole numbers of pixels >= 0")
+        c = _ro(c_float, np.int64, name="count")
         object.__setattr__(self, "count", c)
         m = np.asarray(self.beam_r_mm).shape
-        object.__setattr__(self, "beam_r_mm", _ro(self.beam_r_mm))
+        object.__setattr__(self, "beam_r_mm", _ro(self.beam_r_mm, name="beam_r_mm"))
         for name in ("beam", "beam_stderr"):
-            a = _ro(getattr(self, name))
+            a = _ro(getattr(self, name), name=name)
             if a.shape != (3,) + m:
                 raise ValueError(f"{name} must have shape (3, {m[0] if m else 0}), got {a.shape}")
             object.__setattr__(self, name, a)
         for name, shp in (("beam_radius_mm", (3,)), ("centre_px", (2,)), ("scale", (3,)), ("tail_fraction", (3,))):
-            a = _ro(getattr(self, name))
+            a = _ro(getattr(self, name), name=name)
             if a.shape != shp:
                 raise ValueError(f"{name} must have shape {shp}, got {a.shape}")
             object.__setattr__(self, name, a)
         if self.quantity != QUANTITY:
             raise ValueError(f"quantity must be {QUANTITY!r}, got {self.quantity!r}")
-        object.__setattr__(self, "warnings", tuple(str(w) for w in self.warnings))
+        for name in ("view_angle_deg", "incidence_angle_deg"):
+            object.__setattr__(self, name, _scalar(getattr(self, name), name, lo=0.0, hi=89.999))
+        pitch = _scalar(self.pixel_pitch_mm, "pixel_pitch_mm", lo=1e-12, nan_ok=True)
+        object.__setattr__(self, "pixel_pitch_mm", pitch)
+        object.__setattr__(self, "scale_rel_stderr", _scalar(self.scale_rel_stderr, "scale_rel_stderr", lo=0.0, nan_ok=True))
+        if isinstance(self.warnings, (str, bytes)) or not all(isinstance(w, str) for w in self.warnings):
+            raise ValueError("warnings must be a list of strings")
+        object.__setattr__(self, "warnings", tuple(self.warnings))
         if self.absolute is None:
             prov = self.provenance if isinstance(self.provenance, dict) else {}
             if "white_files" in prov:
@@ -512,10 +548,7 @@ class RadialProfile:
             raise ValueError(f"absolute must be true or false, got {self.absolute!r}")
         object.__setattr__(self, "absolute", bool(self.absolute))
         if self.sample_eta is not None:
-            eta = self.sample_eta
-            if isinstance(eta, bool) or not isinstance(eta, (int, float, np.floating, np.integer)) or not (math.isfinite(eta) and eta > 0):
-                raise ValueError(f"sample_eta must be a number > 0 or null, got {eta!r}")
-            object.__setattr__(self, "sample_eta", float(eta))
+            object.__setattr__(self, "sample_eta", _scalar(self.sample_eta, "sample_eta", lo=ETA_RANGE[0], hi=ETA_RANGE[1]))
 
     @property
     def n_bins(self) -> int:

@@ -49,7 +49,14 @@ def source_depths(layer: Layer, eta: float | None = None) -> tuple[np.ndarray, n
 
 
 def _as_radii(r_mm) -> np.ndarray:
-    r = np.asarray(r_mm, dtype=float)
+    try:
+        raw = np.asarray(r_mm) if not isinstance(r_mm, (str, bytes)) else None
+    except (TypeError, ValueError):  # a ragged list
+        raw = None
+    if raw is None or raw.dtype.kind not in "iuf":
+        kind = type(r_mm).__name__ if raw is None else f"{raw.dtype} values"
+        raise ValueError(f"r_mm must be a 1-D array of radii in mm (real numbers), got {kind}")
+    r = raw.astype(float)
     if r.ndim != 1:
         raise ValueError(f"r_mm must be a 1-D array of radii in mm, got shape {r.shape}")
     if not np.all(np.isfinite(r)) or np.any(r < 0):

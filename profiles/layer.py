@@ -55,10 +55,16 @@ THICKNESS_RANGE = (1e-6, 1e6)
 
 def _channels(value: Any, name: str, *, allow_zero: bool) -> np.ndarray:
     """Validate a coefficient and broadcast it to a read-only (3,) float array."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number or a list of 3 numbers in mm^-1, got {value!r}") from None
+    raw = np.asarray(value) if not isinstance(value, (str, bytes)) else None
+    if raw is not None and raw.dtype == object:
+        try:  # Python integers too large for a machine integer (a JSON 1e400 written out)
+            raw = np.asarray(value, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            raw = None
+    if raw is None or raw.dtype.kind not in "iuf":
+        text = repr(value) if len(repr(value)) <= 60 else repr(value)[:57] + "..."
+        raise ValueError(f"{name} must be a number or a list of 3 numbers in mm^-1, got {text}")
+    arr = raw.astype(float)
     if arr.ndim == 0:
         arr = np.full(3, float(arr))
     if arr.shape != (3,):
@@ -82,10 +88,12 @@ def _channels(value: Any, name: str, *, allow_zero: bool) -> np.ndarray:
 
 
 def _real(value: Any, name: str) -> float:
-    if isinstance(value, bool):
+    if isinstance(value, (bool, str, bytes)):
         raise ValueError(f"{name} must be a number, got {value!r}")
     try:
         return float(value)
+    except OverflowError:
+        raise ValueError(f"{name} must be finite, got an integer of {len(str(value))} digits") from None
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a number, got {value!r}") from None
 

@@ -258,6 +258,11 @@ def _diffusion_asked(model: str, tolerance: float, method: str | None, layer_mod
     """The model to use: under "auto", a diffusion option chosen by name (``layer_model`` other than "auto",
     ``method`` other than "qfht") asks for the diffusion model it belongs to."""
     _check_model(model, tolerance)
+    # checked here, once for every entry point (some return before the diffusion code that used them)
+    if not isinstance(layer_model, str) or layer_model not in LAYER_MODELS:
+        raise ValueError(f"layer_model must be one of {LAYER_MODELS}, got {layer_model!r}")
+    if method is not None and (not isinstance(method, str) or method not in ("qfht", "fftlog")):
+        raise ValueError(f"method must be one of ('qfht', 'fftlog'), got {method!r}")
     if model == "auto" and (layer_model != "auto" or (method is not None and method != "qfht")):
         return "diffusion"
     return model
@@ -521,7 +526,7 @@ def total_transmittance(stack: LayerStack, *, model: str = "auto", tolerance: fl
 
 def energy_radius(stack: LayerStack, fraction: float = 0.999) -> np.ndarray:
     """Radius (mm) within which ``fraction`` of the diffuse reflectance emerges, (3,)."""
-    if not (0.0 < fraction < 1.0):
+    if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not (0.0 < fraction < 1.0):
         raise ValueError(f"fraction must be in (0, 1), got {fraction!r}")
     r, R, _ = grid_profiles(stack)
     # 2 pi int r R dr = 2 pi int r^2 R d(ln r): trapezoid in ln r
