@@ -230,11 +230,14 @@ def white_scale(
     power_ratio: float,
     *,
     radius_mm: float,
+    flat_bad: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The calibration factor rho * power_ratio / sum_j S_w(j) A_j per channel (see module notes).
 
     The sum runs over the disc of ``radius_mm`` round the beam centre (which
-    must lie inside the frame, and hold no clipped pixel).  Returns
+    must lie inside the frame, and hold no clipped pixel; ``flat_bad`` marks
+    the pixels that the flat field, not the white, made invalid, so that the
+    error names the right image).  Returns
     (scale (3,) in mm^-2 per (DN/s), white power sum (3,) in DN/s mm^2).
     """
     xg, yg = _pixel_grid(valid.shape)
@@ -242,6 +245,12 @@ def white_scale(
     Xc, Yc = plane.to_plane(centre_px[0], centre_px[1])
     inside = (X - Xc) ** 2 + (Y - Yc) ** 2 <= radius_mm**2
     bad = int(np.count_nonzero(inside & ~valid))
+    from_flat = int(np.count_nonzero(inside & flat_bad)) if flat_bad is not None else 0
+    if from_flat:
+        raise ValueError(
+            f"the flat field is invalid (non-finite, clipped, or below 5% of its median) in {from_flat} "
+            f"pixels within {radius_mm:.3g} mm of the white reference's beam: retake or repair the flat field"
+        )
     if bad:
         raise ValueError(
             f"the white reference is clipped (or otherwise invalid) in {bad} pixels within {radius_mm:.3g} mm "

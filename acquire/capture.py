@@ -80,6 +80,8 @@ def _obj(d: Any, where: str, known: set[str], required: tuple[str, ...] = ()) ->
 
 #: the coarsest pixel pitch on the sample, mm: a profile of a few mm needs many pixels across it
 MAX_PITCH_MM = 10.0
+#: the finest, mm: 10 nm a pixel, far below what an optical camera resolves
+MIN_PITCH_MM = 1e-5
 
 
 def _num(v: Any, where: str, *, lo: float | None = None, lo_open: bool = False, hi: float | None = None, unit: str = "") -> float:
@@ -449,7 +451,7 @@ class Capture:
                         f"exposure), got {got} s; or give one dark frame as 'file' with its own exposure_s"
                     )
         board = Board.from_dict(d["board"], base, check_files) if has_board else None
-        pitch = _num(d["pixel_pitch_mm"], "capture.pixel_pitch_mm", lo=0.0, lo_open=True, hi=MAX_PITCH_MM, unit=" mm") if has_pitch else None
+        pitch = _num(d["pixel_pitch_mm"], "capture.pixel_pitch_mm", lo=MIN_PITCH_MM, hi=MAX_PITCH_MM, unit=" mm") if has_pitch else None
         eta = d.get("sample_eta")
         if eta is not None:
             eta = _num(eta, "capture.sample_eta", lo=ETA_RANGE[0], hi=ETA_RANGE[1])

@@ -42,6 +42,10 @@ Radiance Maps from Photographs", SIGGRAPH 1997.
 from __future__ import annotations
 
 import math
+import os
+import sys
+import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +56,8 @@ __all__ = ["read_image", "read_gray", "read_dark", "linearize", "recover_respons
 
 #: 8-bit values at or beyond which a frame carries no information
 _Z_LO, _Z_HI = 2, 253
+#: the largest linear image value: a frame's sums and squares in float32 stay finite below it
+MAX_IMAGE_VALUE = 1e15
 #: a pixel this many robust sigmas below zero after dark subtraction is invalid, not noise
 _NEG_SIGMA = 5.0
 
@@ -95,19 +101,53 @@ def read_image(path: str | Path) -> np.ndarray:
         raise ValueError(f"image file {path} is too small ({img.shape[1]}x{img.shape[0]} pixels)")
     if img.dtype.kind == "f":
         img = img.astype(np.float32, copy=False)
+        finite = np.abs(img[np.isfinite(img)])
+        if finite.size and float(finite.max()) > MAX_IMAGE_VALUE:
+            raise ValueError(f"image file {path} holds values up to {float(finite.max()):.3g}, beyond the "
+                             f"{MAX_IMAGE_VALUE:g} that float32 sums over a frame can hold; scale the image down")  # fmt: skip
     elif img.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"image file {path} must be float, uint8 or uint16, got {img.dtype}")
     return np.ascontiguousarray(img)
 
 
+@contextmanager
+def _library_output_captured():
+    """Send what C libraries write to file descriptors 1 and 2 to a buffer instead of the terminal.
+
+    OpenEXR prints lines of its own (on stdout and stderr) on a corrupt file
+    before the binding raises; a user should see one error, ours, with the
+    library's words in it.  Yields a list that holds the captured text once
+    the block ends.
+    """
+    out: list[str] = []
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = {fd: os.dup(fd) for fd in (1, 2)}
+    with tempfile.TemporaryFile() as tmp:
+        for fd in saved:
+            os.dup2(tmp.fileno(), fd)
+        try:
+            yield out
+        finally:
+            for fd, keep in saved.items():
+                os.dup2(keep, fd)
+                os.close(keep)
+            tmp.seek(0)
+            out.append(tmp.read().decode("utf-8", "replace"))
+
+
 def _read_exr(path: Path) -> np.ndarray:
     import OpenEXR
 
+    said: list[str] = []
     try:
-        with OpenEXR.File(str(path), separate_channels=True) as f:
-            chans = {k: v.pixels for k, v in f.channels().items()}
+        with _library_output_captured() as said:
+            with OpenEXR.File(str(path), separate_channels=True) as f:
+                chans = {k: v.pixels for k, v in f.channels().items()}
     except Exception as exc:  # the binding raises RuntimeError, or others on a corrupt header
-        raise ValueError(f"image file {path} is not a readable OpenEXR file: {exc}") from None
+        lines = [ln.strip() for ln in "".join(said).splitlines() if ln.strip() and not ln.startswith("Warning:")]
+        why = lines[0] if lines else (str(exc).splitlines() or [type(exc).__name__])[0]
+        raise ValueError(f"image file {path} is not a readable OpenEXR file: {why}") from None
     missing = [c for c in "RGB" if c not in chans]
     if missing:
         raise ValueError(f"image file {path} has channels {sorted(chans)}; an R, G, B image is needed")

@@ -192,7 +192,7 @@ def _measure(cap: Capture, progress: Progress) -> Measurement:
     shapes = {"sample": sample.shape[:2]}
     if dark is not None:
         shapes["dark"] = dark[0][0].shape[:2]
-    white = w_valid = w_clip = None
+    white = w_valid = w_clip = w_flat_bad = None
     if cap.white is not None:
         white, w_valid, w_clip = hdr.linearize(cap.white.images, where="white reference", **lin)
         if not float(white[w_valid].max()) > 0:
@@ -214,6 +214,7 @@ def _measure(cap: Capture, progress: Progress) -> Measurement:
         s_valid &= good
         if white is not None:
             white = white / norm
+            w_flat_bad = w_valid & ~good  # usable in the white, lost to the flat field
             w_valid &= good
     if cap.board is not None:
         gray = hdr.read_gray(cap.board.path)
@@ -272,7 +273,8 @@ def _measure(cap: Capture, progress: Progress) -> Measurement:
         cum = np.cumsum(energy)
         k99 = int(np.searchsorted(cum, 0.99 * cum[-1]))
         radius = min(_WHITE_R99 * float(wb.r_hi_mm[min(k99, len(cum) - 1)]), r_in)
-        scale, w_total, beam_radius = white_scale(white, w_valid, plane, w_xy, cap.white.reflectance, cap.white.power_ratio, radius_mm=radius)
+        scale, w_total, beam_radius = white_scale(white, w_valid, plane, w_xy, cap.white.reflectance, cap.white.power_ratio, radius_mm=radius,
+                                                   flat_bad=w_flat_bad)  # fmt: skip
         keep = (wb.r_hi_mm <= radius + 1e-12) & (wb.count > 0)
         wb = wb.select(keep)
         beam_r, beam = wb.r_mm, wb.mean / w_total[:, None]

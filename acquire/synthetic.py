@@ -375,6 +375,9 @@ def render_capture(app: Appearance, cfg: SynthConfig = SynthConfig(), *, seed: i
 
     # electrons per (radiance per unit power) per second: the sample's peak sets the 1 s scale
     sig = L_img * V
+    if not float(sig.max()) > 0:
+        raise ValueError("the material sends no light back to the camera within the frame (the appearance is zero "
+                         "there: too little scattering, or too few Monte Carlo photons); nothing to capture")  # fmt: skip
     k_s = cfg.peak_e / float(sig.max())  # e- per unit of L*V at exposure 1 s
     sat_level = None
     frames = []

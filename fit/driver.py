@@ -225,7 +225,9 @@ def fit_profile(
     eta_source = "the template"
     if template is None:
         if free is not None and any("." in str(f) for f in free):
-            raise ValueError("free parameters name layers, but no template stack was given")
+            named = [str(f) for f in free if "." in str(f)]
+            raise ValueError(f"free parameter {named[0]!r} names a layer, but no template stack was given (the "
+                             "default is one semi-infinite layer: give --template STACK.json)")  # fmt: skip
         eta = getattr(profile, "sample_eta", None)
         template = default_template(ASSUMED_ETA if eta is None else float(eta))
         free = ["sigma_a", "sigma_s_prime"] if free is None else free

@@ -291,8 +291,12 @@ def load_mesh(
     ms = ml.MeshSet()
     try:
         ms.load_new_mesh(str(p))
-    except ml.PyMeshLabException as exc:
-        raise ValueError(f"cannot read mesh {str(path)!r}: {str(exc).strip().splitlines()[0]}") from None
+    except (ml.PyMeshLabException, MemoryError, RuntimeError, ValueError) as exc:
+        # a header that claims more vertices than memory holds surfaces as C++'s "vector::_M_default_append"
+        why = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        if "vector" in why or isinstance(exc, MemoryError):
+            why = f"it declares more data than can be read ({why})"
+        raise ValueError(f"cannot read mesh {str(path)!r}: {why}") from None
     m = ms.current_mesh()
     if m.face_number() == 0:
         raise ValueError(f"mesh {str(path)!r} has no triangles (a point cloud cannot be rendered)")
@@ -333,7 +337,10 @@ def load_mesh(
     if _is_closed(f) and _signed_volume(v, f) < 0:
         f = f[:, ::-1]
         notes.append("faces were inward; turned them outward")
-    mesh = mesh_from_arrays(v, f, unit_mm=unit_mm, size_mm=size_mm, source=p.name, notes=tuple(notes))
+    try:
+        mesh = mesh_from_arrays(v, f, unit_mm=unit_mm, size_mm=size_mm, source=p.name, notes=tuple(notes))
+    except ValueError as exc:
+        raise ValueError(f"mesh {str(path)!r}: {exc}") from None
     if edge_mm is not None:
         mesh = remesh(mesh, edge_mm)
     return mesh

@@ -213,7 +213,7 @@ H, W = SMALL["size_px"][1], SMALL["size_px"][0]
         (lambda d: d["white"].pop("reflectance"), None, "reflectance is missing"),
         (lambda d: d.update(pixel_pitch_mm=0.1), None, "exactly one of 'board' .* or 'pixel_pitch_mm' .*; got both"),
         (lambda d: d.pop("board"), None, "exactly one of 'board' .* or 'pixel_pitch_mm' .*; got neither"),
-        (lambda d: (d.pop("board"), d.update(pixel_pitch_mm=-0.1)), None, r"pixel_pitch_mm must be in \(0, 10\] mm"),
+        (lambda d: (d.pop("board"), d.update(pixel_pitch_mm=-0.1)), None, r"pixel_pitch_mm must be in \[1e-05, 10\] mm"),
         (lambda d: d.update(sample_eta="1.5"), None, r"sample_eta must be a number in \[1, 4\]"),
         (lambda d: d.update(sample_eta=0.0), None, r"sample_eta must be in \[1, 4\]"),
         (lambda d: d.update(dark={"bracket": [{"file": "flat.npy", "exposure_s": 1.0}, {"file": "flat.npy", "exposure_s": 2.0}]}),

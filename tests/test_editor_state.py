@@ -282,3 +282,14 @@ def test_load_script_reports_bad_json(tmp_path):
         sc.load_script(p)
     p.write_text(json.dumps([{"screenshot": "x.png"}]))
     assert sc.load_script(p)[0].arg == tmp_path.resolve() / "x.png"
+
+
+def test_a_script_names_files_only_beside_itself(tmp_path):
+    # as a capture does: paths out of the script's folder (.., absolute) are refused unless allowed
+    for name in ("../out.png", str(tmp_path.parent / "out.png")):
+        with pytest.raises(sc.ScriptError, match="lies outside the script's folder"):
+            sc.parse_script([{"screenshot": name}], base_dir=tmp_path)
+        (step,) = sc.parse_script([{"screenshot": name}], base_dir=tmp_path, allow_outside=True)
+        assert step.arg.resolve() == (tmp_path.parent / "out.png").resolve()
+    (step,) = sc.parse_script([{"screenshot": "sub/ok.png"}], base_dir=tmp_path)
+    assert step.arg == tmp_path.resolve() / "sub" / "ok.png"

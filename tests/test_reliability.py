@@ -359,7 +359,7 @@ def test_a_huge_pixel_pitch_is_named(tmp_path, npy_capture):
     doc["pixel_pitch_mm"] = 1e300
     cap.write_text(json.dumps(doc))
     line = _error_line(run("acquire", str(cap), "--out", str(tmp_path / "p.json")))
-    assert "capture.pixel_pitch_mm must be in (0, 10] mm" in line
+    assert "capture.pixel_pitch_mm must be in [1e-05, 10] mm" in line
 
 
 def test_synth_theta_max_must_divide_90(tmp_path):
@@ -475,3 +475,27 @@ def test_each_fit_note_is_printed_once(tmp_path, npy_capture):
         if "is at its lower bound" in line:
             body = line.split("note: ")[-1].split("warning: ")[-1]
             assert text.count(body) == 1, (body, text)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--r-min", "3", "--r-max", "1"], "--r-min (3 mm) must be below --r-max (1 mm)"),
+    (["--r-min", "-1"], "--r-min must be in [0, 100000] mm"),
+    (["--r-max", "nan"], "--r-max must be in (0, 100000] mm"),
+    (["--global-evaluations", "1000000000"], "--global-evaluations must be in [1, 100000]"),
+    (["--seed", "-1"], "--seed must be in [0, 4.29497e+09]"),
+    (["--free", "0.thickness"], "free parameter '0.thickness' names a layer, but no template"),
+])  # fmt: skip
+def test_fit_options_are_checked_by_name(tmp_path, npy_capture, args, words):
+    # these used to be accepted (--r-min -1), fitted to "too few valid bins", run for ever
+    # (1e9 evaluations) or end in nlopt's OverflowError
+    prof = tmp_path / "p.json"
+    assert run("acquire", str(npy_capture / "capture.json"), "--out", str(prof)).returncode == 0
+    line = _error_line(run("fit", str(prof), "--out", str(tmp_path / "m.json"), "--model", "diffusion", *args))
+    assert words in line, line
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_synth_offset_outside_the_frame_is_named(tmp_path):
+    # used to say only "n_r must be in [1, 100000], got 2828427239"
+    line = _error_line(run("synth", "--preset", "skin1", "--out-dir", str(tmp_path / "c"), "--offset", "1e9,0"))
+    assert "--offset must put the incidence point inside the 640x480 frame" in line

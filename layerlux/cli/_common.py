@@ -211,6 +211,16 @@ def parse_size(text: str, *, minimum: int = 1) -> tuple[int, int]:
     return w, h
 
 
+def check_range(value, option: str, lo: float, hi: float, *, unit: str = "", lo_open: bool = False) -> None:
+    """A number option that, when given, must be finite and in [lo, hi] (or (lo, hi] with lo_open)."""
+    if value is None:
+        return
+    ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
+    if not ok:
+        left = "(" if lo_open else "["
+        raise ValueError(f"{option} must be in {left}{lo:g}, {hi:g}]{unit}, got {value:g}")
+
+
 def check_positive(value, option: str) -> None:
     """A number option that, when given, must be finite and > 0."""
     if value is not None and not (math.isfinite(value) and value > 0):
@@ -298,9 +308,11 @@ def check_scene_options(args) -> float | None:
         raise ValueError(f"--basis must be an integer in [1, 1024], got {args.basis}")
     if not 1 <= args.env_samples <= 65536:
         raise ValueError(f"--env-samples must be in [1, 65536], got {args.env_samples}")
-    for value, option in ((args.r_max, "--r-max"), (args.unit_mm, "--unit-mm"), (args.size_mm, "--size-mm"),
-                          (args.exposure, "--exposure")):  # fmt: skip
-        check_positive(value, option)
+    # lengths from 1 nm (a mesh in nanometres) to 1 km; an exposure that keeps float32 pixels finite
+    check_range(args.r_max, "--r-max", 1e-6, 1e6, unit=" mm", lo_open=True)
+    check_range(args.unit_mm, "--unit-mm", 1e-6, 1e6, unit=" mm per unit")
+    check_range(args.size_mm, "--size-mm", 1e-3, 1e6, unit=" mm")
+    check_range(args.exposure, "--exposure", 0.0, 1e20, lo_open=True)
     if not (math.isfinite(args.fov) and 0 < args.fov < 180):
         raise ValueError(f"--fov must be in (0, 180) degrees, got {args.fov}")
     if not (math.isfinite(args.roughness) and 1e-3 <= args.roughness <= 1.0):
@@ -311,8 +323,40 @@ def check_scene_options(args) -> float | None:
         edge = float(args.remesh)
     except ValueError:
         raise ValueError(f"--remesh must be 'auto', 'none' or an edge length in mm, got {args.remesh!r}") from None
-    check_positive(edge, "--remesh")
+    check_range(edge, "--remesh", 1e-6, 1e6, unit=" mm", lo_open=True)
     return edge
+
+
+def scene_mesh(args, stack, size, remesh_edge):
+    """The mesh ``render`` and ``edit`` draw: loaded, scaled and remeshed as the options say
+    ('auto': edges of one top-layer mean free path, no finer than a pixel, at most 100k vertices)."""
+    from layerlux.render import choose_edge_length, load_mesh, remesh
+
+    mesh = load_mesh(args.mesh, unit_mm=args.unit_mm, size_mm=args.size_mm)
+    if args.remesh == "auto":
+        remesh_edge = choose_edge_length(stack, object_size_mm=mesh.extent_mm, image_px=max(size),
+                                         surface_area_mm2=mesh.surface_area_mm2, max_vertices=100_000)  # fmt: skip
+    if remesh_edge is not None:
+        try:
+            mesh = remesh(mesh, remesh_edge)
+        except ValueError as exc:
+            raise ValueError(f"--remesh {args.remesh}: {exc}") from None
+    return mesh
+
+
+def default_light(mesh, size, fov_deg: float):
+    """The light ``render`` uses when none is given: one directional light of 1 W/mm^2 from above the
+    automatic camera's left shoulder, fixed in the world (the same whatever camera is asked for)."""
+    import numpy as np
+
+    from layerlux.render import Camera
+    from layerlux.render.lighting import DirectionalLight
+
+    w, h = size
+    view = Camera.auto(mesh, w / h, fov_deg=fov_deg).view()
+    right, up, back = view[0, :3], view[1, :3], view[2, :3]
+    toward = back + 0.8 * up - 0.6 * right
+    return DirectionalLight(-toward / np.linalg.norm(toward), 1.0)
 
 
 class Progress:
@@ -346,7 +390,7 @@ class Progress:
         now = time.perf_counter()
         frac = min(max(done / self.total, 0.0), 1.0)
         if not self.terminal:
-            decile = int(10 * frac + 1e-9)
+            decile = min(10, int(10 * frac + 5e-4))  # 99.99% is shown as 100.0%: count it as the last tenth
             if decile > self._decile:
                 self._decile = decile
                 self._last = now

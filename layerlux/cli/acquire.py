@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import warnings
 
-from ._common import Outputs, Progress
+from ._common import Outputs, Progress, check_range
 
 #: printed for a profile measured without a white reference
 RELATIVE_NOTICE = "relative profile (no white reference): scale unknown"
@@ -42,7 +42,6 @@ def register(sub) -> None:
 
 def run(args) -> int:
     import dataclasses
-    import math
 
     from layerlux.acquire import Capture, measure_with_image
     from layerlux.acquire.plot import plot_profile
@@ -50,8 +49,7 @@ def run(args) -> int:
     outputs = Outputs()
     out = outputs.add(args.out, (".json",), "--out")
     plot = outputs.add(args.plot, (".png",), "--plot")
-    if args.r_max is not None and not (math.isfinite(args.r_max) and args.r_max > 0):
-        raise ValueError(f"--r-max must be a positive number of mm, got {args.r_max}")
+    check_range(args.r_max, "--r-max", 1e-6, 1e5, unit=" mm")  # 1 nm to 100 m
     cap = Capture.from_json(args.capture, allow_outside=args.allow_outside)
     if args.r_max is not None:
         cap = dataclasses.replace(cap, analysis=dataclasses.replace(cap.analysis, r_max_mm=args.r_max))

@@ -15,7 +15,15 @@ import time
 
 from layerlux.profiles.presets import preset_names
 
-from ._common import add_scene_args, check_output_path, check_scene_options, display_budget, parse_faces, parse_size
+from ._common import (
+    add_scene_args,
+    check_output_path,
+    check_scene_options,
+    display_budget,
+    parse_faces,
+    parse_size,
+    scene_mesh,
+)
 
 
 def register(sub) -> None:
@@ -35,6 +43,8 @@ def register(sub) -> None:
     p.add_argument("--preset", choices=preset_names(), help="start from a Jensen et al. 2001 material as a half-space")
     p.add_argument("--script", metavar="edits.json", help="apply these edits and outputs, then exit")
     p.add_argument("--log", metavar="log.json", help="with --script: write a record of each step (timings, frames)")
+    p.add_argument("--allow-outside", action="store_true",
+                   help="with --script: let it name files outside its own folder (refused by default)")
     p.add_argument("--size", default="800x600", metavar="WxH", help="render size in pixels (default 800x600)")
     add_scene_args(
         p, exposure_help="display and PNG exposure (default: automatic from the first frame)", display_default="auto"
@@ -57,7 +67,7 @@ def run(args) -> int:
     from layerlux.editor.script import check_script, load_script
     from layerlux.profiles import LayerStack
     from layerlux.profiles.layer import write_text_atomic
-    from layerlux.render import Lighting, choose_edge_length, default_cache_dir, load_environment, load_mesh, parse_light, remesh
+    from layerlux.render import Lighting, default_cache_dir, load_environment, parse_light
 
     # -- validate everything before any work ------------------------------------------------
     size = parse_size(args.size, minimum=16)
@@ -71,7 +81,7 @@ def run(args) -> int:
     if args.log and not args.script:
         raise ValueError("--log needs --script")
     log_path = check_output_path(args.log, (".json",), "--log")
-    steps = load_script(args.script) if args.script else None
+    steps = load_script(args.script, allow_outside=args.allow_outside) if args.script else None
     lights = [parse_light(s) for s in args.light]
     environment = load_environment(args.env) if args.env else None
     if args.preset:
@@ -93,14 +103,7 @@ def run(args) -> int:
 
     # -- mesh --------------------------------------------------------------------------------
     t0 = time.perf_counter()
-    mesh = load_mesh(args.mesh, unit_mm=args.unit_mm, size_mm=args.size_mm)
-    if args.remesh == "auto":
-        remesh_edge = choose_edge_length(
-            stack, object_size_mm=mesh.extent_mm, image_px=max(size), surface_area_mm2=mesh.surface_area_mm2,
-            max_vertices=100_000,
-        )  # fmt: skip
-    if remesh_edge is not None:
-        mesh = remesh(mesh, remesh_edge)
+    mesh = scene_mesh(args, stack, size, remesh_edge)
     print(f"mesh: {mesh.source}, {mesh.n_vertices} vertices, {mesh.n_faces} triangles, {mesh.extent_mm:.4g} mm across")
     for note in mesh.notes:
         print(f"  {note}")

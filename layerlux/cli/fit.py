@@ -14,7 +14,7 @@ from pathlib import Path
 from layerlux.fit.choices import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS, MIN_SNR
 from layerlux.profiles.choices import RADIANCE_MODELS, SOURCES
 
-from ._common import Outputs, Progress, atomic_path
+from ._common import Outputs, Progress, atomic_path, check_range
 
 #: exit status of a fit that ran but did not converge: nothing written (bad input is 2, as everywhere)
 EXIT_NOT_CONVERGED = 1
@@ -135,13 +135,24 @@ def load_template(path: str | None, eta: float | None) -> tuple:
     return stack, free, bounds
 
 
+#: the most evaluations a stage may be given (1e5 exact-model evaluations are a few minutes)
+MAX_EVALUATIONS = 100_000
+
+
 def _options(args) -> dict:
-    if args.eta is not None and not (math.isfinite(args.eta) and args.eta > 0):
-        raise ValueError(f"--eta must be a number > 0, got {args.eta}")
-    if args.max_evaluations is not None and args.max_evaluations < 1:
-        raise ValueError(f"--max-evaluations must be >= 1, got {args.max_evaluations}")
-    if args.global_evaluations is not None and args.global_evaluations < 1:
-        raise ValueError(f"--global-evaluations must be >= 1, got {args.global_evaluations}")
+    from layerlux.profiles.layer import ETA_RANGE
+
+    check_range(args.eta, "--eta", *ETA_RANGE)
+    check_range(args.max_evaluations, "--max-evaluations", 1, MAX_EVALUATIONS)
+    check_range(args.global_evaluations, "--global-evaluations", 1, MAX_EVALUATIONS)
+    check_range(args.r_min, "--r-min", 0.0, 1e5, unit=" mm")
+    check_range(args.r_max, "--r-max", 0.0, 1e5, unit=" mm", lo_open=True)
+    if args.r_min is not None and args.r_max is not None and args.r_min >= args.r_max:
+        raise ValueError(f"--r-min ({args.r_min:g} mm) must be below --r-max ({args.r_max:g} mm)")
+    check_range(args.r_min_mfp, "--r-min-mfp", 0.0, 1e3)
+    check_range(args.min_snr, "--min-snr", 0.0, 1e6, lo_open=True)
+    check_range(args.seed, "--seed", 0, 2**32 - 1)
+    check_range(args.jobs, "--jobs", 1, 256)
     template, free, bounds = load_template(args.template, args.eta)
     if args.free:
         free = list(args.free)

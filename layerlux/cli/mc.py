@@ -8,9 +8,15 @@ Radii in mm, R(r) and T(r) in mm^-2 per incident photon.
 
 from __future__ import annotations
 
-import math
-
-from ._common import MAX_PHOTONS, Outputs, Progress, add_material_args, check_mc_work, load_material
+from ._common import (
+    MAX_PHOTONS,
+    Outputs,
+    Progress,
+    add_material_args,
+    check_mc_work,
+    check_range,
+    load_material,
+)
 
 CHANNELS = ("R", "G", "B")
 
@@ -58,8 +64,7 @@ def run(args) -> int:
         raise ValueError(f"--photons must be an integer in [1, {MAX_PHOTONS:.0e}], got {args.photons}")
     if args.seed < 0:
         raise ValueError(f"--seed must be an integer >= 0, got {args.seed}")
-    if args.r_max is not None and not (math.isfinite(args.r_max) and args.r_max > 0):
-        raise ValueError(f"--r-max must be a positive number of mm, got {args.r_max}")
+    check_range(args.r_max, "--r-max", 1e-6, 1e5, unit=" mm")  # 1 nm to 100 m
     if not 1 <= args.bins <= 100_000:
         raise ValueError(f"--bins must be in [1, 100000], got {args.bins}")
     if not 1 <= args.angles <= 900:

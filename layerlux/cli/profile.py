@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from layerlux import profiles  # a lazy package: the physics is imported by run()
 
-from ._common import Outputs, add_material_args, load_material
+from ._common import Outputs, add_material_args, check_range, load_material
 
 CHANNELS = ("R", "G", "B")
 
@@ -73,8 +73,7 @@ def run(args) -> int:
     plot = outputs.add(args.plot, (".png",), "--plot")
     if not 2 <= args.samples <= MAX_SAMPLES:
         raise ValueError(f"--samples must be an integer in [2, {MAX_SAMPLES}], got {args.samples}")
-    if args.r_max is not None and not (np.isfinite(args.r_max) and args.r_max > 0):
-        raise ValueError(f"--r-max must be a positive number of mm, got {args.r_max}")
+    check_range(args.r_max, "--r-max", 1e-6, 1e5, unit=" mm")  # 1 nm to 100 m
     if args.basis is not None and not (1 <= args.basis <= 256):
         raise ValueError(f"--basis must be a number of functions in 1..256, got {args.basis}")
     if not (0.0 < args.tolerance < 1.0):

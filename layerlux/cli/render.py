@@ -18,9 +18,11 @@ from ._common import (
     Progress,
     add_scene_args,
     check_scene_options,
+    default_light,
     display_budget,
     load_material,
     parse_size,
+    scene_mesh,
 )
 
 
@@ -72,10 +74,8 @@ def run(args) -> int:
         display_mesh,
         default_cache_dir,
         load_environment,
-        load_mesh,
         load_or_precompute,
         parse_light,
-        remesh,
         box_downsample,
         tonemap,
         write_exr,
@@ -108,17 +108,7 @@ def run(args) -> int:
 
     # -- mesh ----------------------------------------------------------------------------
     t0 = time.perf_counter()
-    mesh = load_mesh(args.mesh, unit_mm=args.unit_mm, size_mm=args.size_mm)
-    if args.remesh == "auto":
-        remesh_edge = choose_edge_length(
-            stack,
-            object_size_mm=mesh.extent_mm,
-            image_px=max(size),
-            surface_area_mm2=mesh.surface_area_mm2,
-            max_vertices=100_000,
-        )
-    if remesh_edge is not None:
-        mesh = remesh(mesh, remesh_edge)
+    mesh = scene_mesh(args, stack, size, remesh_edge)
     print(f"mesh: {mesh.source}, {mesh.n_vertices} vertices, {mesh.n_faces} triangles, "
           f"{mesh.extent_mm:.4g} mm across, mean edge {mesh.mean_edge_mm:.3g} mm")  # fmt: skip
     for note in mesh.notes:
@@ -131,20 +121,23 @@ def run(args) -> int:
     # -- camera and lights -------------------------------------------------------------------
     w, h = size
     if args.camera_origin is not None:
-        camera = Camera(args.camera_origin, args.camera_target, args.camera_up or (0.0, 1.0, 0.0), args.fov)
+        try:
+            camera = Camera(args.camera_origin, args.camera_target, args.camera_up or (0.0, 1.0, 0.0), args.fov)
+        except ValueError as exc:
+            raise ValueError(f"--camera-origin/--camera-target/--camera-up: {exc}") from None
     else:
         camera = Camera.auto(mesh, w / h, fov_deg=args.fov)
         if args.camera_up is not None:
-            camera = Camera(camera.origin, camera.target, args.camera_up, args.fov)
+            try:
+                camera = Camera(camera.origin, camera.target, args.camera_up, args.fov)
+            except ValueError as exc:
+                raise ValueError(f"--camera-up: {exc}") from None
         print(f"camera: automatic, origin {_fmt(camera.origin)} looking at {_fmt(camera.target)}, fov {args.fov:g} deg")
     if not lights and environment is None:
         # fixed in the world: placed from the automatic camera whatever camera is asked for, so that another
         # view of the same mesh reuses the cached transports (a light that followed the camera made every
         # camera move a new precompute)
-        view = Camera.auto(mesh, w / h, fov_deg=args.fov).view()
-        right, up, back = view[0, :3], view[1, :3], view[2, :3]
-        toward = back + 0.8 * up - 0.6 * right  # from above the automatic camera's left shoulder
-        lights = [DirectionalLight(-toward / np.linalg.norm(toward), 1.0)]
+        lights = [default_light(mesh, size, args.fov)]
         print(f"light: none given; one directional light of 1 W/mm^2 travelling {_fmt(lights[0].direction, 3)} "
               "(fixed in the world: from above the automatic camera's left shoulder)")  # fmt: skip
     lighting = Lighting(tuple(lights), environment, env_samples=args.env_samples)

@@ -115,6 +115,12 @@ def run(args) -> int:
     out = Path(args.out_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ValueError(f"--out-dir {out} exists and is not an empty folder")
+    blocker = next((d for d in out.parents if d.exists() and not d.is_dir()), None)
+    if blocker is not None:
+        raise ValueError(f"--out-dir {out} cannot be made: {blocker} is a file")
+    if not (abs(offset[0]) < size[0] / 2 and abs(offset[1]) < size[1] / 2):
+        raise ValueError(f"--offset must put the incidence point inside the {size[0]}x{size[1]} frame "
+                         f"(|DX| < {size[0] / 2:g}, |DY| < {size[1] / 2:g} px), got {args.offset}")  # fmt: skip
     stack = load_material(args)
     if args.eta == "material":
         eta = float(stack.layers[0].eta)

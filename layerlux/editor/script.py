@@ -97,16 +97,20 @@ def _fields(obj: Any, where: str, allowed: set[str], required: set[str] = frozen
     return obj
 
 
-def _path(value: Any, base: Path, what: str, suffixes: tuple[str, ...]) -> Path:
+def _path(value: Any, base: Path, what: str, suffixes: tuple[str, ...], allow_outside: bool) -> Path:
     if not isinstance(value, str) or not value:
         raise ValueError(f"{what} must be a file name, got {json.dumps(value)}")
     p = Path(value)
     if p.suffix.lower() not in suffixes:
         raise ValueError(f"{what} must end in {' or '.join(suffixes)}, got {value!r}")
-    return p if p.is_absolute() else base / p
+    p = p if p.is_absolute() else base / p
+    if not allow_outside and not p.resolve().is_relative_to(base):
+        # a script reads and writes only beside itself, as a capture does (symbolic links resolved)
+        raise ValueError(f"{what} {value!r} lies outside the script's folder {str(base)!r} (or pass --allow-outside)")
+    return p
 
 
-def _parse_step(step: Any, base: Path):
+def _parse_step(step: Any, base: Path, allow_outside: bool):
     if not isinstance(step, dict) or not step:
         raise ValueError(f"a step must be a JSON object with one action, got {json.dumps(step)}")
     keys = [k for k in step if k in _EDIT_KEYS or k in _ACTION_KEYS]
@@ -159,7 +163,7 @@ def _parse_step(step: Any, base: Path):
         lights = d.get("lights", [])
         if not isinstance(lights, list) or not all(isinstance(x, str) for x in lights):
             raise ValueError(f"lighting.lights must be a list of strings such as 'dir:0,-1,0:1', got {json.dumps(lights)}")
-        env = load_environment(_path(d["env"], base, "lighting.env", (".exr",))) if d.get("env") else None
+        env = load_environment(_path(d["env"], base, "lighting.env", (".exr",), allow_outside)) if d.get("env") else None
         return st.SetLighting(Lighting(tuple(parse_light(x) for x in lights), env, env_samples=d.get("env_samples", 256)))
     if key == "basis":
         d = _fields(v, "basis", {"kind", "n_functions", "n", "r_max_mm"})
@@ -181,19 +185,21 @@ def _parse_step(step: Any, base: Path):
         window = step.get("window", False)
         if not isinstance(window, bool):
             raise ValueError(f"window must be true or false, got {json.dumps(window)}")
-        return Action("window" if window else "screenshot", _path(v, base, "screenshot", (".png",)))
+        return Action("window" if window else "screenshot", _path(v, base, "screenshot", (".png",), allow_outside))
     if key == "exr":
-        return Action("exr", _path(v, base, "exr", (".exr",)))
+        return Action("exr", _path(v, base, "exr", (".exr",), allow_outside))
     if key == "save_material":
-        return Action("save_material", _path(v, base, "save_material", (".json",)))
+        return Action("save_material", _path(v, base, "save_material", (".json",), allow_outside))
     if key == "load_material":
-        return Action("load_material", _path(v, base, "load_material", (".json",)))
+        return Action("load_material", _path(v, base, "load_material", (".json",), allow_outside))
     raise AssertionError(key)  # pragma: no cover - every key is handled above
 
 
-def parse_script(data: Any, *, base_dir=".") -> list:
+def parse_script(data: Any, *, base_dir=".", allow_outside: bool = False) -> list:
     """Steps (:class:`~layerlux.editor.state.Edit` or :class:`Action`) from a
     decoded script (a list, or an object with ``format`` and ``steps``).
+    Its file names are taken from ``base_dir`` and must stay inside it
+    (symbolic links resolved) unless ``allow_outside``.
 
     Raises
     ------
@@ -213,17 +219,18 @@ def parse_script(data: Any, *, base_dir=".") -> list:
     steps = []
     for k, step in enumerate(data, 1):
         try:
-            steps.append(_parse_step(step, base))
+            steps.append(_parse_step(step, base, bool(allow_outside)))
         except ValueError as exc:
             raise ScriptError(f"step {k} ({_name(step)}): {exc}") from None
     return steps
 
 
-def load_script(path) -> list:
-    """Read and parse a script file; relative paths in it are taken from its folder."""
+def load_script(path, *, allow_outside: bool = False) -> list:
+    """Read and parse a script file; relative paths in it are taken from its folder, and must stay in
+    it unless ``allow_outside``."""
     p = Path(path)
     data = read_json_file(p, f"script {str(p)!r}", ScriptError)
-    return parse_script(data, base_dir=p.parent)
+    return parse_script(data, base_dir=p.parent, allow_outside=allow_outside)
 
 
 def check_script(steps, state: st.EditorState) -> st.EditorState:
