@@ -55,8 +55,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -65,6 +63,7 @@ import numpy as np
 
 from layerlux.profiles import LayerStack, reflectance
 from layerlux.profiles.fresnel import normal_transmittance
+from layerlux.profiles.layer import staged_folder
 
 from .calibrate import PlaneMap, board_image
 from .capture import CAPTURE_FORMAT, Board
@@ -530,10 +529,7 @@ def write_capture(
         raise ValueError("this synthetic capture has no board image (render_board=False): write it with pitch_only=True")
     if sample_eta is not None and not (isinstance(sample_eta, (int, float)) and math.isfinite(sample_eta) and sample_eta > 0):
         raise ValueError(f"sample_eta must be a number > 0, got {sample_eta!r}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        os.chmod(tmp, 0o755)
+    with staged_folder(out) as tmp:
         cfg = syn.config
 
         def linear_or_8bit(stem, img):
@@ -604,14 +600,6 @@ def write_capture(
         d["synthetic"] = truth
         text = json.dumps(d, indent=2, allow_nan=False, default=_jsonable) + "\n"
         (tmp / "capture.json").write_text(text, encoding="utf-8")
-        for p in tmp.iterdir():
-            os.chmod(p, 0o644)
-        if out.exists():
-            out.rmdir()
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out / "capture.json"
 
 

@@ -432,6 +432,31 @@ def atomic_path(path: str | os.PathLike):
             os.unlink(tmp)
 
 
+@contextmanager
+def staged_folder(path: str | os.PathLike):
+    """Yield a hidden folder beside ``path`` to fill; when the block succeeds it becomes ``path``
+    (which must then be missing or empty; the files get ordinary modes), else it is deleted, so a
+    reader never sees half a folder and a failure leaves nothing."""
+    import shutil
+
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        yield tmp
+        file_mode = _default_file_mode()  # 0666 less the umask, as open() gives
+        dir_mode = file_mode | ((file_mode & 0o444) >> 2)  # the same, with x wherever r is
+        for p in tmp.rglob("*"):
+            os.chmod(p, dir_mode if p.is_dir() else file_mode)
+        os.chmod(tmp, dir_mode)  # mkdtemp makes 0700
+        if out.exists():
+            out.rmdir()
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
 def read_json_file(path: str | os.PathLike, label: str, error: type[Exception] = ValueError) -> Any:
     """Parse a JSON file; a missing, unreadable or malformed file raises
     ``error`` with one line that starts with ``label`` (e.g. "capture file x.json")."""

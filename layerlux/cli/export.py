@@ -1,0 +1,110 @@
+"""`layerlux export`: a material (and a mesh, camera and lights) as a Mitsuba 3 or pbrt-v4 scene.
+
+The same camera and light options as ``render`` (and the same defaults), so
+the exported scene renders the picture ``layerlux render`` draws.  Without
+``--mesh`` the scene is a flat sample seen from above under a light falling
+square onto it.  See :mod:`layerlux.render.export` for the parameterisation.
+"""
+
+from __future__ import annotations
+
+import math
+
+from layerlux.profiles.presets import preset_names
+
+from ._common import check_range, default_light, load_material, parse_size
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "export",
+        help="write a material as a Mitsuba 3 or pbrt-v4 scene (media, boundaries, mesh, camera, lights)",
+        description=(
+            "Write MATERIAL.json as a scene another renderer opens and renders as it is: each layer a homogeneous "
+            "medium (sigma_t, albedo, Henyey-Greenstein g), a rough dielectric outer boundary of the top layer's "
+            "index, a layered stack as nested shells at the layers' depths (inward offsets of the mesh). "
+            "Lengths in mm, coefficients in mm^-1, as every file's header says."
+        ),
+    )
+    p.add_argument("material", nargs="?", metavar="MATERIAL.json", help="material file (layerlux.material/1)")
+    p.add_argument("--preset", choices=preset_names(), help="a Jensen et al. 2001 material as a half-space")
+    p.add_argument("--to", required=True, choices=("mitsuba", "pbrt"), help="target renderer")
+    p.add_argument("--out", required=True, metavar="DIR", help="new (or empty) folder for the scene and its meshes")
+    p.add_argument("--mesh", metavar="MESH", help="a closed mesh (.ply, .obj, .stl, .off); default: a flat sample")
+    scale = p.add_mutually_exclusive_group()
+    scale.add_argument("--unit-mm", type=float, metavar="F", help="mm per unit of the mesh file (default 1)")
+    scale.add_argument("--size-mm", type=float, metavar="S", help="scale the mesh to this largest extent, mm")
+    p.add_argument("--size", default="400x300", metavar="WxH", help="picture size in pixels (default 400x300)")
+    p.add_argument("--spp", type=int, default=256, metavar="N", help="samples a pixel (default 256)")
+    p.add_argument("--camera-origin", type=float, nargs=3, metavar=("X", "Y", "Z"), help="camera position, mm")
+    p.add_argument("--camera-target", type=float, nargs=3, metavar=("X", "Y", "Z"), help="point looked at, mm")
+    p.add_argument("--camera-up", type=float, nargs=3, metavar=("X", "Y", "Z"), help="up direction (default +y)")
+    p.add_argument("--fov", type=float, default=30.0, metavar="DEG", help="horizontal field of view (default 30)")
+    p.add_argument("--light", action="append", default=[], metavar="SPEC",
+                   help="dir:DX,DY,DZ[:E] or point:X,Y,Z[:I], as for render (default: render's light)")  # fmt: skip
+    p.add_argument("--roughness", type=float, default=0.3, metavar="A", help="GGX roughness of the outer surface (default 0.3)")
+    p.add_argument("--subsurface", action="store_true",
+                   help="pbrt: a half-space as pbrt's own 'subsurface' material (its diffusion BSSRDF) instead of a medium")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from layerlux.profiles import energy_radius
+    from layerlux.render import Camera, load_mesh, parse_light
+    from layerlux.render.export import Scene, nested_surfaces, slab_surfaces, write_scene
+    from layerlux.render.lighting import DirectionalLight
+
+    size = parse_size(args.size, minimum=1)
+    check_range(args.spp, "--spp", 1, 1_000_000)
+    check_range(args.fov, "--fov", 0.0, 179.0, unit=" degrees", lo_open=True)
+    check_range(args.roughness, "--roughness", 1e-3, 1.0)
+    check_range(args.unit_mm, "--unit-mm", 1e-6, 1e6, unit=" mm per unit")
+    check_range(args.size_mm, "--size-mm", 1e-3, 1e6, unit=" mm")
+    if (args.camera_origin is None) != (args.camera_target is None):
+        raise ValueError("give --camera-origin and --camera-target together")
+    if args.subsurface and args.to != "pbrt":
+        raise ValueError("--subsurface is pbrt's material; Mitsuba scenes are always media")
+    lights = [parse_light(s) for s in args.light]
+    if not args.material and not args.preset:
+        raise ValueError("MATERIAL.json (or --preset NAME) is required")
+    stack = load_material(args)
+    w, h = size
+    if args.mesh:
+        mesh = load_mesh(args.mesh, unit_mm=args.unit_mm, size_mm=args.size_mm)
+        surfaces = nested_surfaces(stack, mesh)
+        if args.camera_origin is not None:
+            camera = _camera(Camera, args)
+        else:
+            camera = Camera.auto(mesh, w / h, fov_deg=args.fov)
+            if args.camera_up is not None:
+                camera = Camera(camera.origin, camera.target, args.camera_up, args.fov)
+        lights = lights or [default_light(mesh, size, args.fov)]
+    else:
+        if args.unit_mm is not None or args.size_mm is not None:
+            raise ValueError("--unit-mm and --size-mm scale a --mesh; the flat sample has none")
+        # wide enough that light entering at its edge does not reach the middle: 40 of the 99.9% energy radii
+        width = 40.0 * float(np.max(energy_radius(stack, 0.999)))
+        surfaces = slab_surfaces(stack, width)
+        if args.camera_origin is not None:
+            camera = _camera(Camera, args)
+        else:
+            # square above the middle, framing a tenth of the sample
+            dist = 0.05 * width / math.tan(math.radians(args.fov) / 2)
+            camera = Camera((0.0, 0.0, dist), (0.0, 0.0, 0.0), args.camera_up or (0.0, 1.0, 0.0), args.fov)
+        lights = lights or [DirectionalLight((0.0, 0.0, -1.0), 1.0)]
+    scene = Scene(tuple(surfaces), camera, tuple(lights), size=(w, h), spp=args.spp, roughness=args.roughness)
+    written = write_scene(stack, scene, args.to, args.out, subsurface=args.subsurface,
+                          provenance=str(args.material or f"preset {args.preset}"))  # fmt: skip
+    print(f"material: {stack.label}; {len(surfaces)} surface(s), {len(stack.layers)} layer(s)")
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
+def _camera(Camera, args):
+    try:
+        return Camera(args.camera_origin, args.camera_target, args.camera_up or (0.0, 1.0, 0.0), args.fov)
+    except ValueError as exc:
+        raise ValueError(f"--camera-origin/--camera-target/--camera-up: {exc}") from None
