@@ -67,6 +67,8 @@ __all__ = [
 
 #: the renderers a scene can be exported to
 TARGETS = ("mitsuba", "pbrt")
+#: the name an environment map is copied to beside the scene
+ENVIRONMENT_FILE = "environment.exr"
 #: a half-space's depth in an exported scene: this many transport mean free paths, past which
 #: nothing (a fraction e^-30 of the light, less in absorbing media) comes back
 HALF_SPACE_MFP = 30.0
@@ -79,6 +81,9 @@ class Scene:
     ``surfaces``: one closed mesh per boundary, in mm: the outer surface and
     the inward offset at each finite layer's bottom.  ``size`` is the picture
     (width, height) in pixels and ``spp`` the samples a pixel.
+    ``environment``: a lat-long EXR of radiance (W sr^-1 mm^-2, +y up, as
+    ``render --env``), copied beside the scene; Mitsuba's ``envmap`` reads it
+    in the same orientation (checked by rendering a marked map).
     """
 
     surfaces: tuple[Mesh, ...]
@@ -87,6 +92,7 @@ class Scene:
     size: tuple[int, int] = (400, 300)
     spp: int = 256
     roughness: float = 0.3
+    environment: str | None = None
 
 
 def medium_coefficients(layer: Layer) -> dict:
@@ -261,6 +267,8 @@ def mitsuba_scene(stack: LayerStack, scene: Scene, files: list[str]) -> dict:
             d[f"light_{k}"] = {"type": "point", "position": light.position_mm.tolist(), "intensity": _rgb(light.intensity)}
         else:
             raise ValueError(f"light {k + 1}: {type(light).__name__} cannot be exported (directional and point lights can)")
+    if scene.environment is not None:
+        d["environment"] = {"type": "envmap", "filename": ENVIRONMENT_FILE}
     n_media = min(len(scene.surfaces), len(stack.layers))
     for i in range(n_media):
         layer = stack.layers[i]
@@ -387,6 +395,9 @@ def pbrt_scene(stack: LayerStack, scene: Scene, files: list[str], *, subsurface:
     """A pbrt-v4 scene file: the media form (as :func:`mitsuba_scene`), or with ``subsurface`` (a
     half-space only) pbrt's own ``subsurface`` material with the same coefficients."""
     stack = as_stack(stack)
+    if scene.environment is not None:
+        raise ValueError("--env: pbrt-v4 takes environment maps in its equal-area octahedral form only; a lat-long "
+                         "map is not exported to pbrt (use --to mitsuba)")  # fmt: skip
     cam = scene.camera
     w, h = scene.size
     # pbrt's "fov" is the shorter image axis's; ours is the horizontal one
@@ -527,6 +538,10 @@ def write_scene(stack: LayerStack, scene: Scene, target: str, out_dir, *, subsur
     with staged_folder(out) as stage:
         for name, surface in zip(files, scene.surfaces):
             write_ply(stage / name, surface)
+        if scene.environment is not None:
+            import shutil
+
+            shutil.copyfile(scene.environment, stage / ENVIRONMENT_FILE)
         head = header_lines(stack, target, provenance)
         if target == "mitsuba":
             main = stage / "scene.xml"

@@ -148,3 +148,47 @@ def test_mitsuba_renders_the_exported_slab_as_the_profiles_predict(tmp_path, k, 
     # 5%: the bound for the exported slab against the profiles core; measured (1024 samples a
     # pixel) 0.3% in G and B, 2.3% low in R, the most translucent channel; plus 3 sigma of Mitsuba's noise
     assert np.all(np.abs(got / want - 1) <= 0.05 + 3 * noise / want), (got, want, noise)
+    if k == 0 and view_deg == 0.0:
+        # and both against the exact answer: an isotropic index-matched half-space under light square to
+        # it sends pi L / E = (a / 8) H(1)^2 back along the normal (Chandrasekhar 1950, eq. IV.62); the
+        # profiles core is within 0.25% of it (tests/test_exact.py), Mitsuba (1024 spp) within 0.1% in G
+        # and B and 2.0% low in R, where its estimate is most heavy-tailed
+        from test_exact import _h_function
+
+        a = base.sigma_s_prime / (base.sigma_s_prime + base.sigma_a)
+        exact = np.array([ac * _h_function(ac, 1.0)[0] ** 2 / 8 for ac in a]) / np.pi
+        np.testing.assert_allclose(want, exact, rtol=0.005)
+        assert np.all(np.abs(got / exact - 1) <= 0.05 + 3 * noise / exact), (got, exact, noise)
+
+
+def test_mitsuba_renders_the_exported_environment_as_chandrasekhar(tmp_path):
+    # a uniform environment of radiance L_e: by reciprocity the radiance leaving along the normal is
+    # L_e times the albedo for light square to the surface, 1 - H(1) sqrt(1 - a) for an isotropic
+    # index-matched half-space (Chandrasekhar 1950, eq. IV.63); the profiles core's total reflectance is
+    # that too. Checks the environment's export (file, units, no transform needed for a uniform map; the
+    # orientation of a marked map was checked by hand against Mitsuba: u = atan2(x, -z) / 2 pi, +y up).
+    import OpenEXR
+
+    from layerlux.profiles import total_reflectance
+    from test_exact import _h_function
+
+    mi = pytest.importorskip("mitsuba")
+    mi.set_variant("scalar_rgb")
+    env = tmp_path / "env.exr"
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                 {"RGB": np.full((16, 32, 3), 0.5, np.float32)}).write(str(env))  # fmt: skip
+    base = LayerStack.preset("skin1").layers[0]
+    stack = LayerStack((Layer(base.sigma_a, base.sigma_s_prime, 1.0, math.inf),))
+    out = run("export", "--preset", "skin1", "--to", "pbrt", "--out", str(tmp_path / "p"), "--env", str(env))
+    assert out.returncode == 2 and "octahedral" in out.stderr and not (tmp_path / "p").exists()
+    scene, _ = _slab_scene(stack, spp=256)
+    scene = Scene(scene.surfaces, scene.camera, (), size=scene.size, spp=256, environment=str(env))
+    (path, *_) = write_scene(stack, scene, "mitsuba", tmp_path / "m")
+    assert (tmp_path / "m" / "environment.exr").is_file()
+    img = np.array(mi.render(mi.load_file(str(path))))[..., :3].reshape(-1, 3) / 0.5
+    got, noise = img.mean(axis=0), img.std(axis=0) / math.sqrt(len(img))
+    a = base.sigma_s_prime / (base.sigma_s_prime + base.sigma_a)
+    exact = np.array([1.0 - _h_function(ac, 1.0)[0] * math.sqrt(1.0 - ac) for ac in a])
+    np.testing.assert_allclose(total_reflectance(stack), exact, rtol=0.005)  # the core (test_exact: 0.2%)
+    # 5% and 3 sigma, as for the beam's slab above
+    assert np.all(np.abs(got / exact - 1) <= 0.05 + 3 * noise / exact), (got, exact, noise)

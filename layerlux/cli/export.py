@@ -42,6 +42,8 @@ def register(sub) -> None:
     p.add_argument("--fov", type=float, default=30.0, metavar="DEG", help="horizontal field of view (default 30)")
     p.add_argument("--light", action="append", default=[], metavar="SPEC",
                    help="dir:DX,DY,DZ[:E] or point:X,Y,Z[:I], as for render (default: render's light)")  # fmt: skip
+    p.add_argument("--env", metavar="FILE.exr",
+                   help="lat-long environment map of radiance (W sr^-1 mm^-2, +y up), as for render; Mitsuba only")
     p.add_argument("--roughness", type=float, default=0.3, metavar="A", help="GGX roughness of the outer surface (default 0.3)")
     p.add_argument("--subsurface", action="store_true",
                    help="pbrt: a half-space as pbrt's own 'subsurface' material (its diffusion BSSRDF) instead of a medium")
@@ -52,7 +54,7 @@ def run(args) -> int:
     import numpy as np
 
     from layerlux.profiles import energy_radius
-    from layerlux.render import Camera, load_mesh, parse_light
+    from layerlux.render import Camera, load_environment, load_mesh, parse_light
     from layerlux.render.export import Scene, nested_surfaces, slab_surfaces, write_scene
     from layerlux.render.lighting import DirectionalLight
 
@@ -67,6 +69,11 @@ def run(args) -> int:
     if args.subsurface and args.to != "pbrt":
         raise ValueError("--subsurface is pbrt's material; Mitsuba scenes are always media")
     lights = [parse_light(s) for s in args.light]
+    if args.env is not None:
+        load_environment(args.env)  # the same checks as render's (a readable lat-long RGB EXR)
+        if args.to == "pbrt":
+            raise ValueError("--env: pbrt-v4 takes environment maps in its equal-area octahedral form only; use "
+                             "--to mitsuba")  # fmt: skip
     if not args.material and not args.preset:
         raise ValueError("MATERIAL.json (or --preset NAME) is required")
     stack = load_material(args)
@@ -80,7 +87,7 @@ def run(args) -> int:
             camera = Camera.auto(mesh, w / h, fov_deg=args.fov)
             if args.camera_up is not None:
                 camera = Camera(camera.origin, camera.target, args.camera_up, args.fov)
-        lights = lights or [default_light(mesh, size, args.fov)]
+        lights = lights or ([] if args.env else [default_light(mesh, size, args.fov)])
     else:
         if args.unit_mm is not None or args.size_mm is not None:
             raise ValueError("--unit-mm and --size-mm scale a --mesh; the flat sample has none")
@@ -93,8 +100,9 @@ def run(args) -> int:
             # square above the middle, framing a tenth of the sample
             dist = 0.05 * width / math.tan(math.radians(args.fov) / 2)
             camera = Camera((0.0, 0.0, dist), (0.0, 0.0, 0.0), args.camera_up or (0.0, 1.0, 0.0), args.fov)
-        lights = lights or [DirectionalLight((0.0, 0.0, -1.0), 1.0)]
-    scene = Scene(tuple(surfaces), camera, tuple(lights), size=(w, h), spp=args.spp, roughness=args.roughness)
+        lights = lights or ([] if args.env else [DirectionalLight((0.0, 0.0, -1.0), 1.0)])
+    scene = Scene(tuple(surfaces), camera, tuple(lights), size=(w, h), spp=args.spp, roughness=args.roughness,
+                  environment=args.env)
     written = write_scene(stack, scene, args.to, args.out, subsurface=args.subsurface,
                           provenance=str(args.material or f"preset {args.preset}"))  # fmt: skip
     print(f"material: {stack.label}; {len(surfaces)} surface(s), {len(stack.layers)} layer(s)")
