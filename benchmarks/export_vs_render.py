@@ -16,6 +16,12 @@ boundary is rough, as the render's is.
 
     .venv/bin/python benchmarks/export_vs_render.py [--size 64x48] [--spp 2048]
 
+``--light environment`` (a uniform environment through a smooth boundary: no microfacet energy loss
+in the reference) is not yet a fair test of the render: under the exact model `layerlux render` draws
+an environment without its single scattering (one environment pixel standing for a directional light
+draws 0.64 / 0.54 / 0.42 of that light's picture, skin1 at eta 1); its first run gave ours/Mitsuba
+0.67 / 0.65 / 0.63 on skin1.
+
 Needs mitsuba (a test dependency); its LLVM variant when DRJIT_LIBLLVM_PATH
 names Debian's libLLVM, else the (slower) scalar variant.
 """
@@ -73,6 +79,10 @@ def main() -> None:
     ap.add_argument("--radius-mm", type=float, default=10.0, help="the sphere's radius (default 10)")
     ap.add_argument("--only", help="materials whose label contains this")
     ap.add_argument("--report", default="export_vs_render.md", help="report name under benchmarks/reports/")
+    ap.add_argument("--light", choices=("directional", "environment"), default="directional",
+                    help="the render's default directional light through the rough (GGX 0.3) boundary, or a "
+                         "uniform environment of radiance 1 through a smooth boundary (no microfacet energy loss "
+                         "in the reference)")  # fmt: skip
     args = ap.parse_args()
     import mitsuba as mi
 
@@ -85,6 +95,14 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="export_vs_render."))
     sphere = work / "sphere.ply"
     write_ply(sphere, icosphere(5, args.radius_mm))
+    light: list[str] = []
+    if args.light == "environment":
+        import OpenEXR
+
+        env = work / "uniform.exr"
+        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+                     {"RGB": np.ones((32, 64, 3), np.float32)}).write(str(env))  # fmt: skip
+        light = ["--env", str(env)]
     rows = []
     t_all = time.perf_counter()
     for label, material in MATERIALS.items():
@@ -92,8 +110,9 @@ def main() -> None:
             continue
         out = work / "scene"
         shutil.rmtree(out, ignore_errors=True)
+        rough = ["--roughness", "0"] if args.light == "environment" else []
         _cli("export", *material, "--to", "mitsuba", "--out", str(out), "--mesh", str(sphere), "--size", args.size,
-             "--spp", str(args.spp))  # fmt: skip
+             "--spp", str(args.spp), *light, *rough)  # fmt: skip
         refs = []
         t0 = time.perf_counter()
         for seed in (0, 1):
@@ -102,7 +121,7 @@ def main() -> None:
         t_mi = (time.perf_counter() - t0) / 2
         mat_args = ["--preset", material[1]] if material[0] == "--preset" else ["--material", material[0]]
         _cli("render", str(sphere), *mat_args, "--out", str(work / "ours.exr"), "--size", args.size, "--no-cache",
-             "--remesh", "none")  # fmt: skip
+             "--remesh", "none", *light)  # fmt: skip
         ours = read_exr(work / "ours.exr")
         ref = 0.5 * (refs[0] + refs[1])
         lum = ref[..., :3].mean(-1)
@@ -120,11 +139,18 @@ def main() -> None:
         "# Exported scenes in Mitsuba 3 against `layerlux render`",
         "",
         f"`.venv/bin/python benchmarks/export_vs_render.py --size {args.size} --spp {args.spp} --radius-mm "
-        f"{args.radius_mm:g}{' --only ' + repr(args.only) if args.only else ''}`; {machine()}; "
+        f"{args.radius_mm:g} --light {args.light}{' --only ' + repr(args.only) if args.only else ''}`; {machine()}; "
         f"Mitsuba {mi.__version__} `{variant}`, {total:.0f} s in all.",
         "",
-        f"An icosphere of radius {args.radius_mm:g} mm (10,242 vertices), the render's default camera and directional light (1 W/mm^2), "
-        "rough dielectric boundary (GGX 0.3) of the material's index in both; Mitsuba renders the file "
+        f"An icosphere of radius {args.radius_mm:g} mm (10,242 vertices), the render's default camera; "
+        + ("the render's default directional light (1 W/mm^2) and a rough dielectric boundary (GGX 0.3) of the "
+           "material's index in both (Mitsuba's rough dielectric is a single-scattering microfacet model that "
+           "loses energy at every internal reflection: 13-20% of the light of skin1 and wholemilk against a "
+           "smooth boundary on a flat sample); "
+           if args.light == "directional" else
+           "a uniform environment of radiance 1 W sr^-1 mm^-2 and a smooth dielectric boundary in Mitsuba "
+           "(ours: the same environment, its 256 sampled directions, the GGX 0.3 highlight); ")
+        + "Mitsuba renders the file "
         "`layerlux export --to mitsuba` wrote, twice (seeds 0 and 1); `layerlux render` uses its defaults "
         "(exact model, traced single scattering). Errors are the mean |ours - Mitsuba| / Mitsuba of the summed "
         "RGB over the lit pixels (above 5% of the 99th percentile) and over wholly lit 4x4 blocks; the noise "

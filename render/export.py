@@ -81,6 +81,13 @@ class Scene:
     ``surfaces``: one closed mesh per boundary, in mm: the outer surface and
     the inward offset at each finite layer's bottom.  ``size`` is the picture
     (width, height) in pixels and ``spp`` the samples a pixel.
+    ``roughness``: GGX alpha of the outer boundary; 0 makes it smooth (which
+    Mitsuba's volpath cannot see a directional or point light through: use
+    it with an environment).  Mitsuba's rough dielectric is a single-scattering
+    microfacet model: it loses energy at each internal reflection, 13-20% of
+    the reflected light of skin1 and wholemilk at alpha 0.3 against a smooth
+    boundary (flat sample, uniform environment, measured by
+    benchmarks/export_vs_render.py's notes).
     ``environment``: a lat-long EXR of radiance (W sr^-1 mm^-2, +y up, as
     ``render --env``), copied beside the scene; Mitsuba's ``envmap`` reads it
     in the same orientation (checked by rendering a marked map).
@@ -284,7 +291,8 @@ def mitsuba_scene(stack: LayerStack, scene: Scene, files: list[str]) -> dict:
         outside = f"medium_{i - 1}" if i > 0 else None
         eta_in = stack.layers[i].eta if i < n_media else 1.0
         eta_out = stack.layers[i - 1].eta if i > 0 else 1.0
-        shape = {"type": "ply", "filename": name, "bsdf": _boundary(eta_in, eta_out, scene.roughness if i == 0 else None)}
+        rough = scene.roughness if i == 0 and scene.roughness else None  # 0: a smooth outer boundary too
+        shape = {"type": "ply", "filename": name, "bsdf": _boundary(eta_in, eta_out, rough)}
         if inside:
             shape["interior"] = {"type": "ref", "id": inside}
         if outside:
@@ -451,7 +459,7 @@ def pbrt_scene(stack: LayerStack, scene: Scene, files: list[str], *, subsurface:
         if eta_in == eta_out:
             out.append('  Material "interface"')
         else:
-            rough = scene.roughness if i == 0 else 0.0
+            rough = (scene.roughness or 0.0) if i == 0 else 0.0
             out.append(f'  Material "dielectric" "float eta" [ {eta_in / eta_out!r} ] "float roughness" [ {rough!r} ] '
                        '"bool remaproughness" false')  # fmt: skip
         out.append(f'  Shape "plymesh" "string filename" [ "{name}" ]')

@@ -114,6 +114,9 @@ def test_export_cli_refuses_by_name_and_writes_nothing(tmp_path):
     assert [p.name for p in (tmp_path / "full").iterdir()] == ["x"]
     out = run("export", "--preset", "skin1", "--to", "mitsuba", "--out", str(tmp_path / "s"), "--subsurface")
     assert out.returncode == 2 and "--subsurface is pbrt's" in out.stderr and not (tmp_path / "s").exists()
+    out = run("export", "--preset", "skin1", "--to", "mitsuba", "--out", str(tmp_path / "s"), "--roughness", "0")
+    assert out.returncode == 2 and "cannot reach a directional or point light" in out.stderr
+    assert not (tmp_path / "s").exists()
 
 
 def test_export_cli_writes_a_scene_that_reads_back(tmp_path):

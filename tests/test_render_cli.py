@@ -174,3 +174,36 @@ def test_corrupted_cache_is_one_line(tmp_path):
 def test_help():
     out = run("render", "--help")
     assert out.returncode == 0 and "--camera-origin" in out.stdout and "--unit-mm" in out.stdout
+
+
+def test_an_environment_pixel_lights_as_a_directional_light(tmp_path):
+    # an environment whose only light is one pixel of radiance 1 / (its solid angle) gives the irradiance
+    # of a directional light of 1 W/mm^2 from that direction: under diffusion the two pictures agree (the
+    # environment's sampling, weights and shadows are the directional light's; measured 0.04%). Under the
+    # exact model the environment has no single scattering, and the render says so.
+    import OpenEXR
+
+    from layerlux.render.export import write_ply
+    from layerlux.render.lighting import EnvironmentMap
+    from layerlux.render.mesh import icosphere
+    from layerlux.render.renderer import read_exr
+
+    mesh = tmp_path / "s.ply"
+    write_ply(mesh, icosphere(3, 10.0))
+    h, w, row, col = 32, 64, 6, 20
+    img = np.zeros((h, w, 3), np.float32)
+    img[row, col] = 1.0 / ((2 * np.pi / w) * (np.pi / h) * np.sin(np.pi * (row + 0.5) / h))
+    env = tmp_path / "spot.exr"
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, {"RGB": img}).write(str(env))
+    d = EnvironmentMap.directions(np.array((col + 0.5) / w), np.array((row + 0.5) / h))
+    base = ["render", str(mesh), "--preset", "skin1", "--size", "32x24", "--no-cache", "--remesh", "none",
+            "--supersample", "1", "--basis", "16"]  # fmt: skip
+    a = run(*base, "--model", "diffusion", "--out", str(tmp_path / "d.exr"), "--light", f"dir:{-d[0]},{-d[1]},{-d[2]}:1")
+    b = run(*base, "--model", "diffusion", "--out", str(tmp_path / "e.exr"), "--env", str(env))
+    assert a.returncode == 0 and b.returncode == 0, a.stderr + b.stderr
+    da, db = read_exr(tmp_path / "d.exr"), read_exr(tmp_path / "e.exr")
+    lit = (da[..., 3] > 0.99) & (da[..., :3].mean(-1) > 0.05 * da[..., :3].mean(-1).max())
+    # 1%: the environment's direction is jittered within its pixel (0.1 degree here)
+    np.testing.assert_allclose(db[..., :3][lit].mean(0) / da[..., :3][lit].mean(0), 1.0, rtol=0.01)
+    c = run(*base, "--out", str(tmp_path / "x.exr"), "--env", str(env))
+    assert c.returncode == 0 and "drawn without its single scattering" in c.stdout, c.stdout + c.stderr

@@ -44,7 +44,9 @@ def register(sub) -> None:
                    help="dir:DX,DY,DZ[:E] or point:X,Y,Z[:I], as for render (default: render's light)")  # fmt: skip
     p.add_argument("--env", metavar="FILE.exr",
                    help="lat-long environment map of radiance (W sr^-1 mm^-2, +y up), as for render; Mitsuba only")
-    p.add_argument("--roughness", type=float, default=0.3, metavar="A", help="GGX roughness of the outer surface (default 0.3)")
+    p.add_argument("--roughness", type=float, default=0.3, metavar="A",
+                   help="GGX roughness of the outer surface (default 0.3, as render's); 0: smooth, which Mitsuba sees "
+                        "only lights it can hit (--env), not directional or point lights")  # fmt: skip
     p.add_argument("--subsurface", action="store_true",
                    help="pbrt: a half-space as pbrt's own 'subsurface' material (its diffusion BSSRDF) instead of a medium")
     p.set_defaults(func=run)
@@ -61,7 +63,10 @@ def run(args) -> int:
     size = parse_size(args.size, minimum=1)
     check_range(args.spp, "--spp", 1, 1_000_000)
     check_range(args.fov, "--fov", 0.0, 179.0, unit=" degrees", lo_open=True)
-    check_range(args.roughness, "--roughness", 1e-3, 1.0)
+    check_range(args.roughness, "--roughness", 0.0, 1.0)
+    if args.roughness == 0 and args.to == "mitsuba" and (not args.env or args.light):
+        raise ValueError("--roughness 0 (a smooth surface): Mitsuba's volpath cannot reach a directional or point "
+                         "light through it; give --env, or a roughness > 0")  # fmt: skip
     check_range(args.unit_mm, "--unit-mm", 1e-6, 1e6, unit=" mm per unit")
     check_range(args.size_mm, "--size-mm", 1e-3, 1e6, unit=" mm")
     if (args.camera_origin is None) != (args.camera_target is None):
