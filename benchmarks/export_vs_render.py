@@ -79,6 +79,9 @@ def main() -> None:
     ap.add_argument("--radius-mm", type=float, default=10.0, help="the sphere's radius (default 10)")
     ap.add_argument("--only", help="materials whose label contains this")
     ap.add_argument("--report", default="export_vs_render.md", help="report name under benchmarks/reports/")
+    ap.add_argument("--roughness", type=float, default=0.3,
+                    help="GGX roughness of the boundary in both renderers (directional light; default 0.3, the "
+                         "render's; lower loses less energy in Mitsuba's single-scattering microfacet model)")
     ap.add_argument("--light", choices=("directional", "environment"), default="directional",
                     help="the render's default directional light through the rough (GGX 0.3) boundary, or a "
                          "uniform environment of radiance 1 through a smooth boundary (no microfacet energy loss "
@@ -110,7 +113,7 @@ def main() -> None:
             continue
         out = work / "scene"
         shutil.rmtree(out, ignore_errors=True)
-        rough = ["--roughness", "0"] if args.light == "environment" else []
+        rough = ["--roughness", "0" if args.light == "environment" else repr(args.roughness)]
         _cli("export", *material, "--to", "mitsuba", "--out", str(out), "--mesh", str(sphere), "--size", args.size,
              "--spp", str(args.spp), *light, *rough)  # fmt: skip
         refs = []
@@ -121,7 +124,7 @@ def main() -> None:
         t_mi = (time.perf_counter() - t0) / 2
         mat_args = ["--preset", material[1]] if material[0] == "--preset" else ["--material", material[0]]
         _cli("render", str(sphere), *mat_args, "--out", str(work / "ours.exr"), "--size", args.size, "--no-cache",
-             "--remesh", "none", *light)  # fmt: skip
+             "--remesh", "none", *light, "--roughness", repr(max(args.roughness, 1e-3)))  # fmt: skip
         ours = read_exr(work / "ours.exr")
         ref = 0.5 * (refs[0] + refs[1])
         lum = ref[..., :3].mean(-1)
@@ -139,11 +142,11 @@ def main() -> None:
         "# Exported scenes in Mitsuba 3 against `layerlux render`",
         "",
         f"`.venv/bin/python benchmarks/export_vs_render.py --size {args.size} --spp {args.spp} --radius-mm "
-        f"{args.radius_mm:g} --light {args.light}{' --only ' + repr(args.only) if args.only else ''}`; {machine()}; "
+        f"{args.radius_mm:g} --roughness {args.roughness:g} --light {args.light}{' --only ' + repr(args.only) if args.only else ''}`; {machine()}; "
         f"Mitsuba {mi.__version__} `{variant}`, {total:.0f} s in all.",
         "",
         f"An icosphere of radius {args.radius_mm:g} mm (10,242 vertices), the render's default camera; "
-        + ("the render's default directional light (1 W/mm^2) and a rough dielectric boundary (GGX 0.3) of the "
+        + (f"the render's default directional light (1 W/mm^2) and a rough dielectric boundary (GGX {args.roughness:g}) of the "
            "material's index in both (Mitsuba's rough dielectric is a single-scattering microfacet model that "
            "loses energy at every internal reflection: 13-20% of the light of skin1 and wholemilk against a "
            "smooth boundary on a flat sample); "

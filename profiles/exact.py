@@ -656,13 +656,18 @@ def single_flux(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm
     from 1e-6 min(rho, 1) to 60 optical depths resolves both the peak at
     z ~ rho of a point near the beam and the exponential tail.  ``depth_mm``:
     events above this depth only (the top layer of a stack): the integral
-    ends there.
+    ends there.  Within 1e-6 optical radii of the beam, where R_1 ~ 1/r, the
+    value is the average over that disc.
     """
     r = np.asarray(r_mm, float)
     sigma_s = sigma_s_prime / (1.0 - g)
     st = sigma_a + sigma_s
     a = sigma_s / st
-    rho = st * r[:, None]
+    # R_1 ~ C / rho near the beam: integrable, but with no value at rho = 0. Inside rho < _RHO_CORE the
+    # profile is the average over that disc, 2 C / _RHO_CORE, which keeps its integral (a clamp at 1e-12
+    # gave 1e17 mm^-2 at r = 0)
+    core = st * r < _RHO_CORE
+    rho = np.maximum(st * r, _RHO_CORE)[:, None]
     mu_c = math.sqrt(1.0 - 1.0 / eta**2) if eta > 1.0 else 0.0
     z0 = rho * mu_c / math.sqrt(1.0 - mu_c * mu_c)
     span = np.clip(st * depth_mm - z0, 0.0, 60.0) if math.isfinite(depth_mm) else np.full(z0.shape, 60.0)
@@ -675,7 +680,12 @@ def single_flux(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm
     mu = z / d
     f = _hg(-mu, g) * _fresnel_t(mu, eta) * np.exp(-z - d) * z / d**3
     out = a * st**2 * np.sum(f * ds * 0.5 * (hi - lo) * _wv[None, :], axis=1)
+    out = np.where(core, 2.0 * out, out)
     return np.where(span[:, 0] > 0, out, 0.0)
+
+
+#: optical radius below which single scattering's 1/rho profile is given as its disc average
+_RHO_CORE = 1e-6
 
 
 def single_total(sigma_a: float, sigma_s_prime: float, eta: float, g: float, depth_mm: float = math.inf) -> float:

@@ -499,3 +499,18 @@ def test_synth_offset_outside_the_frame_is_named(tmp_path):
     # used to say only "n_r must be in [1, 100000], got 2828427239"
     line = _error_line(run("synth", "--preset", "skin1", "--out-dir", str(tmp_path / "c"), "--offset", "1e9,0"))
     assert "--offset must put the incidence point inside the 640x480 frame" in line
+
+
+def test_single_scattering_at_the_beam_is_its_disc_average():
+    # R_1(r) ~ C / r near a pencil beam: integrable, with no value at r = 0, where a clamp used to give
+    # 1.8e17 mm^-2; within 1e-6 optical radii the value is the disc's average, 2 C / rho, which keeps
+    # the integral over that disc
+    from layerlux.profiles import exact
+
+    st = 0.05 + 1.5
+    r_core = 1e-6 / st
+    r = np.array([0.0, 0.5 * r_core, 2 * r_core, 4 * r_core])
+    R = exact.single_flux(0.05, 1.5, 1.3, 0.0, r)
+    c = R[2] * 2 * r_core  # C from the 1/r law just outside the disc (R[2] * r = R[3] * r to 1e-3)
+    np.testing.assert_allclose(R[2] * 2, R[3] * 4, rtol=1e-3)
+    np.testing.assert_allclose(R[:2], 2 * c / r_core, rtol=1e-3)
