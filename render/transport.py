@@ -65,7 +65,6 @@ import hashlib
 import json
 import math
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -768,23 +767,11 @@ def save_transport(transport: Transport, path: str | os.PathLike) -> Path:
         "first_pair_cell": transport.first_pair_cell,
         "checksum": _checksum(transport),
     }
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=".npz", dir=p.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(
-                fh,
-                cells=transport.cells,
-                edges_mm=transport.edges_mm,
-                irradiance=transport.irradiance,
-                visibility=transport.visibility,
-                meta=np.array(json.dumps(meta)),
-            )
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, p)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    from layerlux.profiles.layer import atomic_path
+
+    with atomic_path(p) as tmp:
+        np.savez(tmp, cells=transport.cells, edges_mm=transport.edges_mm, irradiance=transport.irradiance,
+                 visibility=transport.visibility, meta=np.array(json.dumps(meta)))  # fmt: skip
     return p
 
 
