@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import math
 import re
-import struct
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -224,8 +223,9 @@ def write_ply(path, mesh: Mesh) -> None:
         f"element face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n"
     )
     body = np.concatenate([v, n], axis=1).astype("<f4").tobytes()
-    faces = b"".join(struct.pack("<B3i", 3, *t) for t in f.tolist())
-    Path(path).write_bytes(head.encode("ascii") + body + faces)
+    faces = np.empty(len(f), dtype=[("n", "u1"), ("i", "<i4", 3)])  # a count byte, three indices: packed
+    faces["n"], faces["i"] = 3, f
+    Path(path).write_bytes(head.encode("ascii") + body + faces.tobytes())
 
 
 # -- Mitsuba 3 ----------------------------------------------------------------------------------
@@ -248,9 +248,10 @@ def mitsuba_scene(stack: LayerStack, scene: Scene, files: list[str]) -> dict:
 
     ``files``: the PLY file name of each of ``scene.surfaces``.  Two forms
     differ from ``load_dict``'s own: a medium shared by two shapes is a
-    top-level entry referred to as ``{"type": "ref", "id": NAME}``, and a
+    top-level entry referred to as ``{"type": "ref", "id": NAME}``, a
     camera's ``to_world`` is ``{"lookat": {"origin", "target", "up"}}``
-    (``load_dict`` wants ``mi.ScalarTransform4f().look_at(...)`` there).
+    (``load_dict`` wants ``mi.ScalarTransform4f().look_at(...)`` there), and
+    a medium's ``"layer"`` entry is its layer's name, written as a comment.
     """
     stack = as_stack(stack)
     w, h = scene.size
@@ -372,7 +373,7 @@ def read_mitsuba_xml(text: str) -> LayerStack:
 
     root = ET.fromstring(text)
     media = {m.get("id"): m for m in root.findall("medium")}
-    shapes = [s for s in root.findall("shape")]
+    shapes = root.findall("shape")
     thickness = [float(x) if x != "inf" else math.inf for x in re.findall(r"thickness_mm=(\S+)", text)]
     layers = []
     for i, shape in enumerate(shapes):

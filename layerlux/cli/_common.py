@@ -344,6 +344,35 @@ def scene_mesh(args, stack, size, remesh_edge):
     return mesh
 
 
+def given_camera(args):
+    """The camera --camera-origin/--camera-target/--camera-up/--fov ask for, or None when no origin is given."""
+    from layerlux.render import Camera
+
+    if args.camera_origin is None:
+        return None
+    try:
+        return Camera(args.camera_origin, args.camera_target, args.camera_up or (0.0, 1.0, 0.0), args.fov)
+    except ValueError as exc:
+        raise ValueError(f"--camera-origin/--camera-target/--camera-up: {exc}") from None
+
+
+def scene_camera(args, mesh, size):
+    """(camera, automatic): the camera the options give, else :meth:`Camera.auto` framing ``mesh`` at
+    ``size`` = (width, height), with --camera-up when given."""
+    from layerlux.render import Camera
+
+    camera = given_camera(args)
+    if camera is not None:
+        return camera, False
+    camera = Camera.auto(mesh, size[0] / size[1], fov_deg=args.fov)
+    if args.camera_up is not None:
+        try:
+            camera = Camera(camera.origin, camera.target, args.camera_up, args.fov)
+        except ValueError as exc:
+            raise ValueError(f"--camera-up: {exc}") from None
+    return camera, True
+
+
 def default_light(mesh, size, fov_deg: float):
     """The light ``render`` uses when none is given: one directional light of 1 W/mm^2 from above the
     automatic camera's left shoulder, fixed in the world (the same whatever camera is asked for)."""

@@ -12,7 +12,7 @@ import math
 
 from layerlux.profiles.presets import preset_names
 
-from ._common import check_range, default_light, load_material, parse_size
+from ._common import check_range, default_light, given_camera, load_material, parse_size, scene_camera
 
 
 def register(sub) -> None:
@@ -86,12 +86,7 @@ def run(args) -> int:
     if args.mesh:
         mesh = load_mesh(args.mesh, unit_mm=args.unit_mm, size_mm=args.size_mm)
         surfaces = nested_surfaces(stack, mesh)
-        if args.camera_origin is not None:
-            camera = _camera(Camera, args)
-        else:
-            camera = Camera.auto(mesh, w / h, fov_deg=args.fov)
-            if args.camera_up is not None:
-                camera = Camera(camera.origin, camera.target, args.camera_up, args.fov)
+        camera, _ = scene_camera(args, mesh, size)
         lights = lights or ([] if args.env else [default_light(mesh, size, args.fov)])
     else:
         if args.unit_mm is not None or args.size_mm is not None:
@@ -99,9 +94,8 @@ def run(args) -> int:
         # wide enough that light entering at its edge does not reach the middle: 40 of the 99.9% energy radii
         width = 40.0 * float(np.max(energy_radius(stack, 0.999)))
         surfaces = slab_surfaces(stack, width)
-        if args.camera_origin is not None:
-            camera = _camera(Camera, args)
-        else:
+        camera = given_camera(args)
+        if camera is None:
             # square above the middle, framing a tenth of the sample
             dist = 0.05 * width / math.tan(math.radians(args.fov) / 2)
             camera = Camera((0.0, 0.0, dist), (0.0, 0.0, 0.0), args.camera_up or (0.0, 1.0, 0.0), args.fov)
@@ -114,10 +108,3 @@ def run(args) -> int:
     for path in written:
         print(f"wrote {path}")
     return 0
-
-
-def _camera(Camera, args):
-    try:
-        return Camera(args.camera_origin, args.camera_target, args.camera_up or (0.0, 1.0, 0.0), args.fov)
-    except ValueError as exc:
-        raise ValueError(f"--camera-origin/--camera-target/--camera-up: {exc}") from None

@@ -272,8 +272,6 @@ def _run_batch(args) -> int:
         raise ValueError("a batch writes into --out-dir DIR; --out and --plot are for one profile")
     if args.out_dir is None:
         raise ValueError("several profiles need --out-dir DIR")
-    if args.jobs < 1:
-        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
     out_dir = Path(args.out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"--out-dir {out_dir} exists and is not a folder")

@@ -22,6 +22,7 @@ from ._common import (
     display_budget,
     load_material,
     parse_size,
+    scene_camera,
     scene_mesh,
 )
 
@@ -66,7 +67,6 @@ def run(args) -> int:
     from layerlux.profiles.wavelet import choose_r_max, make_basis
 
     from layerlux.render import (
-        Camera,
         Lighting,
         Renderer,
         choose_edge_length,
@@ -120,18 +120,8 @@ def run(args) -> int:
 
     # -- camera and lights -------------------------------------------------------------------
     w, h = size
-    if args.camera_origin is not None:
-        try:
-            camera = Camera(args.camera_origin, args.camera_target, args.camera_up or (0.0, 1.0, 0.0), args.fov)
-        except ValueError as exc:
-            raise ValueError(f"--camera-origin/--camera-target/--camera-up: {exc}") from None
-    else:
-        camera = Camera.auto(mesh, w / h, fov_deg=args.fov)
-        if args.camera_up is not None:
-            try:
-                camera = Camera(camera.origin, camera.target, args.camera_up, args.fov)
-            except ValueError as exc:
-                raise ValueError(f"--camera-up: {exc}") from None
+    camera, automatic = scene_camera(args, mesh, size)
+    if automatic:
         print(f"camera: automatic, origin {_fmt(camera.origin)} looking at {_fmt(camera.target)}, fov {args.fov:g} deg")
     if not lights and environment is None:
         # fixed in the world: placed from the automatic camera whatever camera is asked for, so that another
