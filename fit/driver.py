@@ -288,15 +288,15 @@ def fit_profile(
                       aperture_deg=aperture_deg, model=model, radiance_model=radiance_model, layer_model=layer_model, source=source,
                       r_min_mm=_grid_floor(template, specs, profile))  # fmt: skip
     exact_model = fm.is_exact(template)
-    geometry_free = sorted({p.name for p in specs if p.name in ("thickness", "eta")})
+    geometry_free = sorted({p.name for p in specs if p.name == "eta"})
     if exact_model and fm.served_by(template) == "exact (Monte Carlo)" and geometry_free:
         from layerlux.profiles import layered_mc
 
         secs = 3 * layered_mc.events_estimate(template) / layered_mc.EVENTS_PER_SECOND
         warnings.warn(
-            f"the exact layered model reweights Monte Carlo histories in sigma_a and sigma_s' only: every trial of "
-            f"{' and '.join(geometry_free)} is a fresh simulation (about {secs:.0f} s each); fix them, or fit with "
-            "model='diffusion' first",
+            f"the exact layered model reaches other coefficients and thicknesses from its Monte Carlo histories, "
+            f"not another index: every trial of {' and '.join(geometry_free)} is a fresh simulation (about "
+            f"{secs:.0f} s each); fix it, or fit with model='diffusion' first",
             FitWarning,
             stacklevel=2,
         )

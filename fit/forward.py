@@ -138,6 +138,9 @@ class ForwardModel:
         Low end of the model grid; default 1e-4 mm, which resolves stacks with
         mean free paths down to 0.01 mm (sigma_t' up to 100 mm^-1) without a
         beam.  Choose 1e-3 of the smallest mean free path for denser media.
+    packets : int, optional
+        Monte Carlo packets per channel of the layered exact model (default
+        :data:`layerlux.profiles.layered_mc.DEFAULT_PACKETS`).
     """
 
     def __init__(
@@ -154,6 +157,7 @@ class ForwardModel:
         layer_model: str = "auto",
         source: str = "point",
         r_min_mm: float | None = None,
+        packets: int | None = None,
     ):
         lo = np.asarray(r_lo_mm, dtype=float)
         hi = np.asarray(r_hi_mm, dtype=float)
@@ -170,6 +174,7 @@ class ForwardModel:
         if model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {model!r}")
         self.model = model
+        self.packets = packets
         if not (0.0 <= aperture_deg < 90.0) or (aperture_deg > 0 and view_angle_deg != 0):
             raise ValueError(f"aperture_deg must be in [0, 90) degrees, and 0 for an oblique camera, got {aperture_deg!r}")
         self.aperture_deg = float(aperture_deg)
@@ -249,7 +254,7 @@ class ForwardModel:
                 Q = _tables_radiance(layer, eta, self.r_mm, self.view_angle_deg, self.aperture_deg, chans)
             else:
                 chans = (0, 1, 2)
-                Q = model_radiance(stack, self.r_mm, **ang)
+                Q = model_radiance(stack, self.r_mm, **ang, packets=self.packets)
             if self.beam_hat is None:
                 Q, pk = np.maximum(Q, _FLOOR * np.max(Q, axis=-1, keepdims=True)), peak
             else:

@@ -12,14 +12,15 @@ simulated for the stack at hand, by the Monte Carlo rules of
 :mod:`layerlux.profiles.montecarlo` (MCML's: all-or-none Fresnel at every
 interface, absorption by weight, Russian roulette), and every packet that
 leaves is *kept*: its exit radius, exit cosine in air, and per layer i its
-number of scattering events n_i and its path length L_i.
+number of scattering events n_i, its path length L_i and its lateral
+displacement rho_i (x, y) inside layer i.
 
 Perturbation reweighting (Hayakawa et al. 2001).  The probability density of
 a history is proportional to prod_i sigma_s_i^n_i exp(-sigma_t_i L_i), the
 rest (Fresnel choices, directions) not depending on the coefficients.  So the
 same histories, simulated at (sigma_s0, sigma_t0), give any other
-(sigma_s, sigma_t) of the same geometry (thicknesses, indices and g fixed)
-with the weight ratio
+(sigma_s, sigma_t) of the same geometry (indices and g fixed) with the
+weight ratio
 
     w / w0 = prod_i (sigma_s_i / sigma_s0_i)^n_i exp(-(sigma_t_i - sigma_t0_i) L_i),
 
@@ -28,8 +29,24 @@ the coefficients, so it keeps the estimator unbiased).  The variance grows
 with the change; the effective sample size (sum w)^2 / sum w^2, relative to
 the baseline's own, is watched and the stack simulated afresh at the new
 coefficients when it falls below :data:`MIN_ESS` (a fit then pays one
-simulation per stride, not per evaluation).  A change of geometry always
-simulates afresh.
+simulation per stride, not per evaluation).
+
+Thickness by similarity.  A finite layer of thickness lambda d0 and
+coefficients sigma0 / lambda has, in optical units, exactly the histories of
+the simulated layer (d0, sigma0): the same optical free paths, directions and
+Fresnel choices, with every length inside that layer lambda times as long.  So
+the histories serve another thickness d = lambda d0 with the layer's path
+length lambda L_i, its lateral displacement lambda rho_i (the exit radius
+|sum_i lambda_i rho_i|) and the reweighting from sigma0 / lambda to the
+wanted coefficients:
+
+    w / w0 = prod_i (lambda_i sigma_s_i / sigma_s0_i)^n_i exp(-(lambda_i sigma_t_i - sigma_t0_i) L_i).
+
+Only a change of index, of g, or between finite and semi-infinite simulates
+afresh (or a step whose effective sample size falls below :data:`MIN_ESS`).
+The moved exits are spread over the two nearest log-r bins
+(:meth:`Histories.placement`) so that the profile is continuous in the
+thickness, which a fit's steps and derivatives need.
 
 What is tallied and what is closed form:
 
@@ -40,9 +57,10 @@ What is tallied and what is closed form:
   the tallies;
 * every other scattered exit is binned in log r (:data:`PER_DECADE` bins a
   decade) with the moments mu_o^0 .. mu_o^3 of its exit cosine in air; the
-  profile and the radiance follow from the bins as for the tables (each bin's
-  annulus mean corrected to its centre, a cubic in log r, the radiance as the
-  least-squares cubic in mu_o with its angular factor smoothed along r);
+  profile follows from the bins as for the tables (each bin's annulus mean
+  corrected to its centre, a cubic in log r); the radiance towards a camera
+  is the mass of the exits inside the camera's window of directions
+  (:func:`camera_window`) over the flux, smoothed along r;
 * light that leaves without scattering (a Fresnel echo of an internal
   interface, the ballistic transmission) is specular, a delta in position and
   direction, and is not in the profiles (as the top face's own specular
@@ -91,19 +109,20 @@ _BATCH = 16384
 
 @numba.njit(cache=True)
 def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_threshold, survival,
-            side, r_out, mu_out, w_out, n_out, len_out, simple, start):  # fmt: skip
+            side, r_out, mu_out, w_out, n_out, len_out, rho_out, simple, start):  # fmt: skip
     """Follow packets of one channel and record every scattered exit from index ``start``; returns the new end.
 
     Same rules as :func:`layerlux.profiles.montecarlo._transport_batch`.  Per
-    exit: side (0 top, 1 bottom), radius, exit cosine in air, weight, events
-    and path length per layer, and whether it is a simple single (one event,
-    in the top layer, no interface met before leaving through the top).
-    Unscattered exits are not recorded.
+    exit: side (0 top, 1 bottom), radius, exit cosine in air, weight, events,
+    path length and lateral displacement (x, y) per layer, and whether it is a
+    simple single (one event, in the top layer, no interface met before leaving
+    through the top).  Unscattered exits are not recorded.
     """
     n_layers = z_top.shape[0]
     k = start
     n_ev = np.zeros(n_layers, np.int64)
     path = np.zeros(n_layers)
+    dxy = np.zeros((n_layers, 2))
     for _ in range(n_photons):
         x = 0.0
         y = 0.0
@@ -119,6 +138,8 @@ def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_th
         for i in range(n_layers):
             n_ev[i] = 0
             path[i] = 0.0
+            dxy[i, 0] = 0.0
+            dxy[i, 1] = 0.0
         while True:
             if tau <= 0.0:
                 tau = -math.log(1.0 - rng.random())
@@ -128,6 +149,8 @@ def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_th
             if s >= db:
                 x += ux * db
                 y += uy * db
+                dxy[layer, 0] += ux * db
+                dxy[layer, 1] += uy * db
                 path[layer] += db
                 tau = max(tau - db * mt, 0.0)
                 z, nxt, reflected, cos_t, n_i, n_t = _meet_face(rng, layer, uz, z_top, z_bot, n_index)
@@ -144,6 +167,8 @@ def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_th
                         for i in range(n_layers):
                             n_out[k, i] = n_ev[i]
                             len_out[k, i] = path[i]
+                            rho_out[k, i, 0] = dxy[i, 0]
+                            rho_out[k, i, 1] = dxy[i, 1]
                         simple[k] = total == 1 and nxt < 0 and not met and n_ev[0] == 1
                         k += 1
                     break
@@ -154,6 +179,8 @@ def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_th
             x += ux * s
             y += uy * s
             z += uz * s
+            dxy[layer, 0] += ux * s
+            dxy[layer, 1] += uy * s
             path[layer] += s
             tau = 0.0
             w -= w * mu_a[layer] / mt
@@ -170,24 +197,116 @@ def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_th
     return k
 
 
-def _geometry(stack: LayerStack) -> tuple:
-    return tuple((float(layer.eta), float(layer.g), float(layer.thickness)) for layer in stack.layers)
+@numba.njit(cache=True)
+def _reweigh_kernel(side, simple, bin_index, r_mm, rho, n, length, w0, mu, sigma_s0, sigma_t0, sigma_s, sigma_t,
+                    lam, scaled, dln, n_bins, n_photons, win_lo, win_hi, top, s2_top, bot, s2_bot):  # fmt: skip
+    """One pass over the exits: the weight ratio at (sigma_s, sigma_t, lam), where each exit lands, the tallies.
+
+    Fills ``top`` (B, M + K) with the mass per moment of mu (M = N_MOMENTS) and,
+    in its last K columns, the mass leaving with an exit cosine in each window
+    [win_lo[k], win_hi[k]] (a camera's directions), ``s2_top`` with the sum
+    of squared weights per bin, ``bot`` / ``s2_bot`` the same at the bottom face
+    (all per incident photon); returns (sum w, sum w^2, sum w0, sum w0^2) over the
+    tallied exits (the effective sample size's).  The same arithmetic as
+    :meth:`Histories.ratio`, :meth:`Histories.placement` and :meth:`Histories.tallies`.
+    """
+    E = side.shape[0]
+    L = n.shape[1]
+    K = win_lo.shape[0]
+    M = top.shape[1] - K
+    logls = np.zeros(L)
+    dt = np.zeros(L)
+    for i in range(L):
+        dt[i] = lam[i] * sigma_t[i] - sigma_t0[i]
+        logls[i] = math.log(lam[i] * sigma_s[i] / sigma_s0[i]) if sigma_s0[i] > 0 else 0.0
+    sw = 0.0
+    sw2 = 0.0
+    s0 = 0.0
+    s02 = 0.0
+    for e in range(E):
+        if simple[e]:
+            continue
+        lr = 0.0
+        for i in range(L):
+            lr += n[e, i] * logls[i] - dt[i] * length[e, i]
+        w = w0[e] * math.exp(lr)
+        sw += w
+        sw2 += w * w
+        s0 += w0[e]
+        s02 += w0[e] * w0[e]
+        j = bin_index[e]
+        f = 0.0
+        if scaled and r_mm[e] > 0.0:
+            x = 0.0
+            y = 0.0
+            for i in range(L):
+                x += lam[i] * rho[e, i, 0]
+                y += lam[i] * rho[e, i, 1]
+            rr = math.sqrt(x * x + y * y)
+            if rr > 0.0:
+                sh = math.log(rr / r_mm[e]) / dln
+                lo = math.floor(sh)
+                j = j + int(lo)
+                f = sh - lo
+                if j < 0:
+                    j = 0
+                    f = 0.0
+                elif j >= n_bins - 1:
+                    j = n_bins - 1
+                    f = 0.0
+        v = w / n_photons
+        a = v * (1.0 - f)
+        b = v * f
+        if side[e] == 0:
+            m = 1.0
+            for k in range(M):
+                top[j, k] += a * m
+                if b != 0.0:
+                    top[j + 1, k] += b * m
+                m *= mu[e]
+            for k in range(K):
+                if win_lo[k] <= mu[e] <= win_hi[k]:
+                    top[j, M + k] += a
+                    if b != 0.0:
+                        top[j + 1, M + k] += b
+            s2_top[j] += a * a
+            if b != 0.0:
+                s2_top[j + 1] += b * b
+        else:
+            bot[j] += a
+            s2_bot[j] += a * a
+            if b != 0.0:
+                bot[j + 1] += b
+                s2_bot[j + 1] += b * b
+    return sw, sw2, s0, s02
+
+
+def _structure(stack: LayerStack) -> tuple:
+    """What the histories cannot be mapped across: per layer its index, g and whether it is finite."""
+    return tuple((float(layer.eta), float(layer.g), math.isfinite(layer.thickness)) for layer in stack.layers)
+
+
+def _thicknesses(stack: LayerStack) -> np.ndarray:
+    return np.array([float(layer.thickness) for layer in stack.layers])
 
 
 @dataclass(frozen=True, eq=False)
 class Histories:
     """The recorded exits of one channel's simulation (see the module notes).
 
-    ``sigma_s0``, ``sigma_t0`` (L,): the coefficients simulated; arrays over the
-    E exits: ``side`` (0 top, 1 bottom), ``r_mm``, ``mu`` (exit cosine in
-    air), ``w0`` (weight per incident photon), ``n`` (E, L) events,
-    ``length_mm`` (E, L) path lengths, ``simple`` (the closed-form singles,
+    ``sigma_s0``, ``sigma_t0`` (L,): the coefficients simulated;
+    ``thickness0`` (L,): the thicknesses simulated (inf for a half-space);
+    arrays over the E exits: ``side`` (0 top, 1 bottom), ``r_mm``, ``mu``
+    (exit cosine in air), ``w0`` (weight per incident photon), ``n`` (E, L)
+    events, ``length_mm`` (E, L) path lengths, ``rho_mm`` (E, L, 2) lateral
+    displacement (x, y) in each layer, ``simple`` (the closed-form singles,
     not tallied).
     """
 
-    geometry: tuple
+    structure: tuple
     sigma_s0: np.ndarray
     sigma_t0: np.ndarray
+    thickness0: np.ndarray
     n_photons: int
     w_launch: float
     side: np.ndarray
@@ -196,6 +315,7 @@ class Histories:
     w0: np.ndarray
     n: np.ndarray
     length_mm: np.ndarray
+    rho_mm: np.ndarray
     simple: np.ndarray
     r_edges_mm: np.ndarray  # (B + 1,): [0, r_lo, ..., r_hi, inf]
     bin_index: np.ndarray  # (E,)
@@ -203,14 +323,80 @@ class Histories:
     elapsed_s: float
     seed: int
 
-    def ratio(self, sigma_s: np.ndarray, sigma_t: np.ndarray) -> np.ndarray:
-        """w / w0 of every exit at coefficients (sigma_s, sigma_t) per layer, (E,)."""
+    def scale_of(self, thickness: np.ndarray) -> np.ndarray:
+        """Per layer, the factor lambda = d / d0 that maps these histories onto thicknesses d (1 for a half-space)."""
+        d = np.asarray(thickness, float)
+        return np.where(np.isfinite(self.thickness0), d / np.where(np.isfinite(self.thickness0), self.thickness0, 1.0),
+                        1.0)  # fmt: skip
+
+    def ratio(self, sigma_s: np.ndarray, sigma_t: np.ndarray, scale: np.ndarray | None = None) -> np.ndarray:
+        """w / w0 of every exit at coefficients (sigma_s, sigma_t) per layer, (E,), and thicknesses scaled by ``scale``.
+
+        A layer scaled by lambda is the simulated one with every length in it
+        times lambda and its coefficients divided by lambda (the same optical
+        history), reweighted from there to (sigma_s, sigma_t): the ratio is
+        prod (lambda sigma_s / sigma_s0)^n exp(-(lambda sigma_t - sigma_t0) L).
+        """
         s0, t0 = self.sigma_s0, self.sigma_t0
-        logr = -(self.length_mm @ (sigma_t - t0))
+        lam = np.ones_like(s0) if scale is None else np.asarray(scale, float)
+        logr = -(self.length_mm @ (lam * sigma_t - t0))
         with np.errstate(divide="ignore"):
-            ls = np.where(s0 > 0, np.log(np.where(s0 > 0, sigma_s, 1.0) / np.where(s0 > 0, s0, 1.0)), 0.0)
+            ls = np.where(s0 > 0, np.log(np.where(s0 > 0, lam * sigma_s, 1.0) / np.where(s0 > 0, s0, 1.0)), 0.0)
         logr = logr + self.n @ ls
         return np.exp(logr)
+
+    def placement(self, scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+        """Where each exit lands with the layers' lateral displacements scaled by ``scale``: (bin j, fraction f), or
+        None for the simulated thicknesses.
+
+        An exit whose radius moves from r0 to r (by d ln r = ln(r / r0)) is
+        moved by that much in ln r as a top hat one bin wide that starts at its
+        own bin: it gives 1 - f of its weight to bin j and f to bin j + 1, with
+        j + f = (its bin) + d ln r / (bin width).  Binning the new radii
+        outright would be a step function of the thickness (an exit jumps
+        whole from bin to bin), which a fit's steps and derivatives cannot
+        follow; spread this way the tallies are continuous and piecewise
+        linear in the thickness, and a bin's exits, evenly spread inside it,
+        pass on the same mass on average.
+        """
+        if scale is None or np.all(np.asarray(scale) == 1.0):
+            return None
+        xy = np.einsum("eld,l->ed", self.rho_mm.astype(float), np.asarray(scale, float))
+        r = np.hypot(xy[:, 0], xy[:, 1])
+        dln = math.log(self.r_edges_mm[2] / self.r_edges_mm[1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            shift = np.where((r > 0) & (self.r_mm > 0), np.log(r / self.r_mm), 0.0) / dln
+        shift = np.nan_to_num(shift, nan=0.0, posinf=0.0, neginf=0.0)
+        lo = np.floor(shift)
+        B = self.r_edges_mm.size - 1
+        j = np.clip(self.bin_index + lo.astype(np.int64), 0, B - 1)
+        f = np.where(j < B - 1, shift - lo, 0.0)
+        return j, f
+
+    def reweighed(self, sigma_s: np.ndarray, sigma_t: np.ndarray, scale: np.ndarray | None = None, windows=()):
+        """(top, bottom, their effective counts, relative ESS) at coefficients (sigma_s, sigma_t) and thicknesses
+        scaled by ``scale``: :meth:`ratio`, :meth:`placement`, :meth:`tallies` and :meth:`relative_ess` in one
+        compiled pass (what a fit evaluation costs).  ``windows``: (mu_lo, mu_hi) ranges of the exit cosine in air
+        whose masses are tallied as extra columns of ``top`` after the N_MOMENTS moments."""
+        B = self.r_edges_mm.size - 1
+        win = np.array([w for w in windows], float).reshape(-1, 2)
+        lam = np.ones(self.sigma_s0.size) if scale is None else np.asarray(scale, float)
+        scaled = bool(np.any(lam != 1.0))
+        dln = math.log(self.r_edges_mm[2] / self.r_edges_mm[1])
+        top = np.zeros((B, N_MOMENTS + win.shape[0]))
+        s2t = np.zeros(B)
+        bot = np.zeros(B)
+        s2b = np.zeros(B)
+        sw, sw2, s0, s02 = _reweigh_kernel(self.side, self.simple, self.bin_index, self.r_mm, self.rho_mm, self.n,
+                                           self.length_mm, self.w0, self.mu, self.sigma_s0, self.sigma_t0,
+                                           np.asarray(sigma_s, float), np.asarray(sigma_t, float), lam, scaled, dln, B,
+                                           float(self.n_photons), np.ascontiguousarray(win[:, 0]),
+                                           np.ascontiguousarray(win[:, 1]), top, s2t, bot, s2b)  # fmt: skip
+        ess = (sw * sw / sw2) / (s0 * s0 / s02) if sw2 > 0 and s02 > 0 else 0.0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            n_top = np.where(s2t > 0, top[:, 0] ** 2 / s2t, 0.0)
+            n_bot = np.where(s2b > 0, bot**2 / s2b, 0.0)
+        return top, bot, n_top, n_bot, ess
 
     def relative_ess(self, w: np.ndarray) -> float:
         """Effective sample size of weights w over that of the baseline weights (1 at the baseline)."""
@@ -221,27 +407,38 @@ class Histories:
         e0 = ess(self.w0[keep])
         return ess(w[keep]) / e0 if e0 > 0 else 0.0
 
-    def tallies(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def tallies(self, w: np.ndarray, placement=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(top (B, N_MOMENTS), bottom (B,), their effective counts (B,), (B,)) per radial bin.
 
         Exit mass per incident photon, per moment of mu_o at the top; the
         effective count of a bin is (sum w)^2 / sum w^2 of its exits.
+        ``placement``: where the exits land (:meth:`placement`), default their simulated bins.
         """
         B = self.r_edges_mm.size - 1
         top = (self.side == 0) & ~self.simple
         bot = self.side == 1
-        wt = w[top] / self.n_photons
-        idx = self.bin_index[top]
-        m = np.stack([np.bincount(idx, wt * self.moments[top, j], minlength=B) for j in range(N_MOMENTS)], axis=1)
-        wb = w[bot] / self.n_photons
-        b = np.bincount(self.bin_index[bot], wb, minlength=B)
+        if placement is None:
+            parts = [(self.bin_index, w)]
+        else:
+            j, f = placement
+            parts = [(j, w * (1.0 - f)), (np.minimum(j + 1, B - 1), w * f)]
 
-        def count(i, v, s):
-            s2 = np.bincount(i, v * v, minlength=B)
+        def tally(sel, moments):
+            mass = np.zeros((B, len(moments)))
+            s2 = np.zeros(B)
+            for idx, ww in parts:
+                v = ww[sel] / self.n_photons
+                i = idx[sel]
+                for k, mom in enumerate(moments):
+                    mass[:, k] += np.bincount(i, v if mom is None else v * mom, minlength=B)
+                s2 += np.bincount(i, v * v, minlength=B)
             with np.errstate(invalid="ignore", divide="ignore"):
-                return np.where(s2 > 0, s * s / s2, 0.0)
+                count = np.where(s2 > 0, mass[:, 0] ** 2 / s2, 0.0)
+            return mass, count
 
-        return m, b, count(idx, wt, m[:, 0]), count(self.bin_index[bot], wb, b)
+        m, n_top = tally(top, [None] + [self.moments[top, k] for k in range(1, N_MOMENTS)])
+        b, n_bot = tally(bot, [None])
+        return m, b[:, 0], n_top, n_bot
 
 
 def _coefficients(stack: LayerStack, c: int) -> tuple[np.ndarray, np.ndarray]:
@@ -269,7 +466,13 @@ def _compile() -> None:
     E = 4
     _record(np.random.default_rng(0), 1, np.zeros(1), np.ones(1), np.ones(1), np.full(1, 2.0), np.zeros(1),
             np.array([1.0, 1.4, 1.0]), 0.97, 1e-4, 0.1, np.zeros(E, np.int8), np.zeros(E), np.zeros(E),
-            np.zeros(E), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros(E, np.bool_), 0)  # fmt: skip
+            np.zeros(E), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros((E, 1, 2)), np.zeros(E, np.bool_),
+            0)  # fmt: skip
+    o = np.ones(1)
+    _reweigh_kernel(np.zeros(E, np.int8), np.zeros(E, np.bool_), np.zeros(E, np.int64), np.ones(E),
+                    np.zeros((E, 1, 2), np.float32), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros(E),
+                    np.ones(E), o, o, o, o, o, True, 0.1, 3, 1.0, np.zeros(1), o, np.zeros((3, N_MOMENTS + 1)),
+                    np.zeros(3), np.zeros(3), np.zeros(3))  # fmt: skip
     _COMPILED = True
 
 
@@ -309,6 +512,7 @@ def simulate_histories(stack: LayerStack, channel: int, n_photons: int = DEFAULT
     w = np.zeros(N)
     n = np.zeros((N, L), np.int32)
     ln = np.zeros((N, L))
+    rho = np.zeros((N, L, 2))
     simple = np.zeros(N, np.bool_)
     t0 = time.perf_counter()
     k = 0
@@ -318,7 +522,7 @@ def simulate_histories(stack: LayerStack, channel: int, n_photons: int = DEFAULT
         nb = min(_BATCH, N - done)
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(channel, b)))
         k = _record(rng, nb, z_top, z_bot, sa, st, g, n_index, w_launch, 1e-4, 0.1,
-                    side, r, mu, w, n, ln, simple, k)  # fmt: skip
+                    side, r, mu, w, n, ln, rho, simple, k)  # fmt: skip
         done += nb
         b += 1
         if progress is not None:
@@ -328,13 +532,20 @@ def simulate_histories(stack: LayerStack, channel: int, n_photons: int = DEFAULT
     idx = np.searchsorted(edges, r, side="right") - 1
     idx = np.clip(idx, 0, edges.size - 2)
     mom = np.stack([mu[:k] ** j for j in range(N_MOMENTS)], axis=1)
-    return Histories(_geometry(stack), ss, st, N, w_launch, side[:k].copy(), r, mu[:k].copy(), w[:k].copy(),
-                     n[:k].copy(), ln[:k].copy(), simple[:k].copy(), edges, idx, mom, time.perf_counter() - t0,
-                     int(seed))  # fmt: skip
+    return Histories(_structure(stack), ss, st, _thicknesses(stack), N, w_launch, side[:k].copy(), r, mu[:k].copy(),
+                     w[:k].copy(), n[:k].copy(), ln[:k].copy(), rho[:k].astype(np.float32), simple[:k].copy(), edges,
+                     idx, mom, time.perf_counter() - t0, int(seed))  # fmt: skip
 
 
 class _Cache:
-    """Histories per (geometry, channel), most recent first; a lookup reweights or simulates afresh."""
+    """Histories per (structure, channel), most recent first; a lookup reweights (and rescales) or simulates afresh.
+
+    The structure is what the histories cannot be mapped across (each layer's
+    index, g, and whether it is finite); coefficients and the thicknesses of
+    finite layers are reached from any run of the same structure by
+    :meth:`Histories.ratio` and :meth:`Histories.placement`, as long as the
+    relative effective sample size stays at or above :data:`MIN_ESS`.
+    """
 
     def __init__(self) -> None:
         self._store: OrderedDict = OrderedDict()
@@ -343,10 +554,13 @@ class _Cache:
     def clear(self) -> None:
         self._store.clear()
 
-    def weights(self, stack: LayerStack, c: int, n_photons: int, seed: int, progress=None) -> tuple[Histories, np.ndarray, float]:
-        """(histories, weights at the stack's channel-c coefficients, relative ESS)."""
-        key = (_geometry(stack), int(n_photons), int(seed))
+    def tallies(self, stack: LayerStack, c: int, n_photons: int, seed: int, progress=None, windows=()):
+        """(histories, top, bottom, their effective counts, relative ESS) at the stack's channel-c coefficients and
+        thicknesses (:meth:`Histories.reweighed`), from the run of the same structure with the largest effective
+        sample size, or from a fresh simulation when none reaches :data:`MIN_ESS`."""
+        key = (_structure(stack), int(n_photons), int(seed))
         ss, st = _coefficients(stack, c)
+        d = _thicknesses(stack)
         runs = self._store.get(key)
         if runs is None:
             runs = []
@@ -356,26 +570,26 @@ class _Cache:
         self._store.move_to_end(key)
         best = None
         for h in runs:
-            if np.array_equal(h.sigma_s0, ss) and np.array_equal(h.sigma_t0, st):
-                return h, h.w0, 1.0
-            w = h.w0 * h.ratio(ss, st)
-            e = h.relative_ess(w)
-            if best is None or e > best[2]:
-                best = (h, w, e)
-        if best is not None and best[2] >= MIN_ESS:
+            out = h.reweighed(ss, st, h.scale_of(d), windows)
+            if best is None or out[-1] > best[-1]:
+                best = (h, *out)
+            if out[-1] >= 0.999:
+                break
+        if best is not None and best[-1] >= MIN_ESS:
             return best
         h = simulate_histories(stack, c, n_photons, seed=seed, progress=progress)
         self.simulations += 1
         runs.insert(0, h)
         del runs[4:]
-        return h, h.w0, 1.0
+        return (h, *h.reweighed(ss, st, None, windows))
 
 
 CACHE = _Cache()
 
 
-def _channel_tallies(stack: LayerStack, n_photons: int, seed: int, progress=None):
-    """Per channel: (histories, top tallies (B, M), bottom tallies (B,), relative ESS); grey channels computed once."""
+def _channel_tallies(stack: LayerStack, n_photons: int, seed: int, progress=None, windows=()):
+    """Per channel: (histories, top tallies (B, M + K), bottom tallies (B,), their effective counts, relative ESS);
+    grey channels computed once.  ``windows``: K exit-cosine ranges tallied after the moments."""
     out = []
     seen: dict = {}
     for c in range(3):
@@ -385,8 +599,7 @@ def _channel_tallies(stack: LayerStack, n_photons: int, seed: int, progress=None
             out.append(out[seen[key]])
             continue
         seen[key] = c
-        h, w, e = CACHE.weights(stack, c, n_photons, seed, progress)
-        out.append((h, *h.tallies(w), e))
+        out.append(CACHE.tallies(stack, c, n_photons, seed, progress, windows))
     return out
 
 
@@ -396,11 +609,15 @@ FACTOR_COUNT = 20000.0
 FACTOR_ORDER = 2
 
 
-def _smoothed_factor(top: np.ndarray, q: np.ndarray, count: np.ndarray) -> np.ndarray:
+def _smoothed_factor(top: np.ndarray, q: np.ndarray | None, count: np.ndarray, projected: np.ndarray | None = None,
+                     need: float | None = None) -> np.ndarray:  # fmt: skip
     """Projected mass per bin: the flux tally times an angular factor smoothed along the radius.
 
-    The polynomial radiance's value at one cosine amplifies the moments' noise
-    (most at mu = 1, where a 1% error of the moments is ~10% of L), so each
+    ``projected``: each bin's projected mass (the camera window's tally, see
+    :func:`camera_window`), or None for the moments' projection ``top @ q``.
+    Either is noisier than the flux (a window holds a few % of the exits, and
+    the polynomial radiance's value at one cosine amplifies the moments' noise,
+    most at mu = 1, where a 1% error of the moments is ~10% of L), so each
     bin's factor (projected / flux) is smoothed: the value at the bin of a
     polynomial of degree FACTOR_ORDER in log r fitted, with the effective counts as weights, to the
     bins' own factors over the narrowest symmetric window that holds
@@ -410,29 +627,79 @@ def _smoothed_factor(top: np.ndarray, q: np.ndarray, count: np.ndarray) -> np.nd
     0.03 mfp with 2e4 exits, measured on a half-space); the flux is left as
     tallied.
     """
-    B = top.shape[0]
-    qv = q[: top.shape[1]]
+    proj = top[:, :N_MOMENTS] @ q if projected is None else projected
     with np.errstate(invalid="ignore", divide="ignore"):
-        raw = np.where(top[:, 0] > 0, (top @ qv) / top[:, 0], 0.0)
+        raw = np.where(top[:, 0] > 0, proj / top[:, 0], 0.0)
     w = np.where(top[:, 0] > 0, count, 0.0)
-    cw = np.concatenate([[0.0], np.cumsum(w)])
-    x = np.arange(B, dtype=float)
+    return top[:, 0] * np.maximum(_factor_windows(raw, w, FACTOR_COUNT if need is None else need, FACTOR_ORDER), 0.0)
+
+
+@numba.njit(cache=True)
+def _wls_value(x, y, wt, order):
+    """The value at x = 0 of the polynomial of degree ``order`` (<= 2) fitted to (x, y) by least squares with
+    weights ``wt`` (minimising sum wt (y - p(x))^2), by its normal equations."""
+    m = order + 1
+    a = np.zeros((m, m + 1))
+    for k in range(x.size):
+        p = np.ones(2 * m - 1)
+        for j in range(1, 2 * m - 1):
+            p[j] = p[j - 1] * x[k]
+        for r in range(m):
+            for c in range(m):
+                a[r, c] += wt[k] * p[r + c]
+            a[r, m] += wt[k] * p[r] * y[k]
+    for c in range(m):  # Gauss-Jordan with partial pivoting
+        piv = c
+        for r in range(c + 1, m):
+            if abs(a[r, c]) > abs(a[piv, c]):
+                piv = r
+        if a[piv, c] == 0.0:
+            return np.nan
+        if piv != c:
+            for j in range(m + 1):
+                a[c, j], a[piv, j] = a[piv, j], a[c, j]
+        for r in range(m):
+            if r != c:
+                fac = a[r, c] / a[c, c]
+                for j in range(c, m + 1):
+                    a[r, j] -= fac * a[c, j]
+    return a[0, m] / a[0, 0]
+
+
+@numba.njit(cache=True)
+def _factor_windows(raw, w, need, max_order):
+    """Each bin's factor from its window's weighted polynomial in the bin index (see :func:`_smoothed_factor`)."""
+    B = raw.size
+    cw = np.zeros(B + 1)
+    for i in range(B):
+        cw[i + 1] = cw[i] + w[i]
     f = raw.copy()
     for i in range(B):
-        if w[i] <= 0 or w[i] >= FACTOR_COUNT:
+        if w[i] <= 0 or w[i] >= need:
             continue
         lo, hi = i, i + 1
-        while cw[hi] - cw[lo] < FACTOR_COUNT and (lo > 0 or hi < B):
+        while cw[hi] - cw[lo] < need and (lo > 0 or hi < B):
             lo, hi = max(lo - 1, 0), min(hi + 1, B)
-        sel = slice(lo, hi)
-        ww = w[sel]
-        if np.count_nonzero(ww) < 3:
+        nz = 0
+        for j in range(lo, hi):
+            if w[j] > 0:
+                nz += 1
+        if nz < 3:
             continue
-        dx = x[sel] - i
-        nz = ww > 0
-        order = min(FACTOR_ORDER, int(np.count_nonzero(nz)) - 2)
-        f[i] = np.polyfit(dx[nz], raw[sel][nz], order, w=np.sqrt(ww[nz]))[-1] if order >= 0 else raw[i]
-    return top[:, 0] * np.maximum(f, 0.0)
+        xs = np.empty(nz)
+        ys = np.empty(nz)
+        ws = np.empty(nz)
+        k = 0
+        for j in range(lo, hi):
+            if w[j] > 0:
+                xs[k] = j - i
+                ys[k] = raw[j]
+                ws[k] = w[j]
+                k += 1
+        v = _wls_value(xs, ys, ws, min(max_order, nz - 2))
+        if np.isfinite(v):
+            f[i] = v
+    return f
 
 
 #: effective exits a smoothing window gathers (a 1.6% standard error), and its widest half-width in bins
@@ -460,22 +727,45 @@ def _smooth(mass: np.ndarray, count: np.ndarray, edges: np.ndarray) -> np.ndarra
     ok = (m > 0) & (n > 0)
     with np.errstate(divide="ignore"):
         y = np.where(ok, np.log(np.where(ok, m, 1.0) / area), 0.0)
+    out[1:-1] = _smooth_windows(m, n, t, y, ok, area, SMOOTH_COUNT, SMOOTH_HALF_WIDTH)
+    return out
+
+
+@numba.njit(cache=True)
+def _smooth_windows(m, n, t, y, ok, area, need, half_width):
+    """The masses with each thin bin replaced by its window's weighted quadratic in log r (see :func:`_smooth`)."""
     B = m.size
-    cum = np.concatenate([[0.0], np.cumsum(np.where(ok, n, 0.0))])
-    for i in np.nonzero(ok)[0]:
-        if n[i] >= SMOOTH_COUNT:
+    out = m.copy()
+    cum = np.zeros(B + 1)
+    for i in range(B):
+        cum[i + 1] = cum[i] + (n[i] if ok[i] else 0.0)
+    for i in range(B):
+        if not ok[i] or n[i] >= need:
             continue
-        for h in range(1, SMOOTH_HALF_WIDTH + 1):
+        lo, hi = i, i + 1
+        for h in range(1, half_width + 1):
             lo, hi = max(i - h, 0), min(i + h + 1, B)
-            if cum[hi] - cum[lo] >= SMOOTH_COUNT:
+            if cum[hi] - cum[lo] >= need:
                 break
-        sel = np.arange(lo, hi)
-        sel = sel[ok[sel]]
-        if sel.size < 4:
+        k = 0
+        for j in range(lo, hi):
+            if ok[j]:
+                k += 1
+        if k < 4:
             continue
-        x = t[sel] - t[i]
-        coef = np.polyfit(x, y[sel], 2, w=np.sqrt(n[sel]))
-        out[i + 1] = math.exp(coef[-1]) * area[i]
+        xs = np.empty(k)
+        ys = np.empty(k)
+        ws = np.empty(k)
+        k = 0
+        for j in range(lo, hi):
+            if ok[j]:
+                xs[k] = t[j] - t[i]
+                ys[k] = y[j]
+                ws[k] = n[j]
+                k += 1
+        v = _wls_value(xs, ys, ws, 2)
+        if np.isfinite(v):
+            out[i] = math.exp(v) * area[i]
     return out
 
 
@@ -504,21 +794,43 @@ def profiles(stack: LayerStack, r_mm: np.ndarray, *, what: str, view_deg: float 
     straight out of the top face is *not* included (:mod:`layerlux.profiles.model` adds the closed forms
     of :mod:`layerlux.profiles.exact` with ``depth_mm`` the top layer's thickness).
     """
-    from .exact import _q_vector
-
     stack = as_stack(stack)
     r = np.asarray(r_mm, float)
     out = np.zeros((3, r.size))
-    for c, (h, top, bot, n_top, n_bot, _) in enumerate(_channel_tallies(stack, n_photons, seed, progress)):
+    windows = [camera_window(view_deg, cone_deg)] if what == "Q" else []
+    for c, (h, top, bot, n_top, n_bot, _) in enumerate(_channel_tallies(stack, n_photons, seed, progress, windows)):
         if what == "T":
             out[c] = _bins_to_values(bot, h.r_edges_mm, r, n_bot) / h.w_launch
         elif what == "R":
             out[c] = _bins_to_values(top[:, 0], h.r_edges_mm, r, n_top) / h.w_launch
         else:
-            key = ("cone", float(cone_deg)) if cone_deg > 0 else ("view", float(view_deg))
-            q = _q_vector(key, N_MOMENTS)
-            out[c] = _bins_to_values(_smoothed_factor(top, q, n_top), h.r_edges_mm, r, n_top)
+            lo, hi = windows[0]
+            # pi L averaged over the window with the weight cos(theta) dOmega: mass / (area pi (sin^2 hi - sin^2 lo)) x pi
+            projected = top[:, N_MOMENTS] / (hi * hi - lo * lo)
+            out[c] = _bins_to_values(_smoothed_factor(top, None, n_top, projected), h.r_edges_mm, r, n_top)
     return out
+
+
+#: half-width (degrees, in air) of the exit directions tallied for a camera at one view angle
+VIEW_WINDOW_DEG = 12.0
+
+
+def camera_window(view_deg: float, cone_deg: float = 0.0) -> tuple[float, float]:
+    """The exit cosines (in air) tallied for a camera: the cone [0, cone_deg], or view_deg +- VIEW_WINDOW_DEG.
+
+    The radiance towards the camera is the exits' mass in that window (no
+    angular model): rebuilding it from the four moments' least-squares cubic
+    in mu_o is biased where the angular shape is peaked, near the beam (on a
+    0.3 mm coat over a base, against direct counts of 3e6 histories in the
+    15-degree cone: -10% at 0.1 mean free paths, +4 to +6% at 0.4-0.8, from the
+    same histories, so not noise).  The window's own bias, a radiance that
+    bends within +- 12 degrees, is second order.
+    """
+    if cone_deg > 0:
+        return math.cos(math.radians(cone_deg)), 1.0
+    lo = math.radians(min(view_deg + VIEW_WINDOW_DEG, 89.9))
+    hi = math.radians(max(view_deg - VIEW_WINDOW_DEG, 0.0))
+    return math.cos(lo), math.cos(hi)
 
 
 def totals(stack: LayerStack, *, n_photons: int = DEFAULT_PACKETS, seed: int = 0, progress=None):

@@ -416,7 +416,7 @@ def _check_view(view_deg, cone_deg) -> tuple[float, float]:
 
 
 def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float = 0.0, model: str = "auto",
-             tolerance: float = DEFAULT_TOLERANCE) -> np.ndarray:  # fmt: skip
+             tolerance: float = DEFAULT_TOLERANCE, packets: int | None = None) -> np.ndarray:  # fmt: skip
     """Q(r) = pi L(r) / P: pi times the radiance towards a camera, per unit power *incident* on the sample, (3, n), mm^-2.
 
     This is the quantity :mod:`layerlux.acquire` measures.  The Fresnel loss
@@ -429,9 +429,14 @@ def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float 
     :func:`radiance_peak`.  With the diffusion model Q is Kienle & Patterson's
     exitance (:mod:`layerlux.profiles.diffusion_radiance`), multiple
     scattering only, with no angular resolution within a cone (``cone_deg``
-    has no effect there).
+    has no effect there).  ``packets``: Monte Carlo packets per channel where
+    the layered Monte Carlo serves (default
+    :data:`layerlux.profiles.layered_mc.DEFAULT_PACKETS`; its noise falls as
+    1 / sqrt(packets)).
     """
     _check_model(model, tolerance)
+    if packets is not None and (isinstance(packets, bool) or not isinstance(packets, (int, np.integer)) or packets < 1000):
+        raise ValueError(f"packets must be an integer >= 1000, got {packets!r}")
     view_deg, cone_deg = _check_view(view_deg, cone_deg)
     r = _as_radii(r_mm)
     ex = _exact_layer(stack, model, tolerance)
@@ -443,7 +448,8 @@ def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float 
         from . import layered_mc
 
         single = _top_single(ex[1], lambda sa, ssp, eta, g, d: _exact.single(sa, ssp, eta, g, r, view_deg, cone_deg, d))
-        return layered_mc.profiles(ex[1], r, what="Q", view_deg=view_deg, cone_deg=cone_deg) + single
+        n = layered_mc.DEFAULT_PACKETS if packets is None else int(packets)
+        return layered_mc.profiles(ex[1], r, what="Q", view_deg=view_deg, cone_deg=cone_deg, n_photons=n) + single
     _, layer, eta = ex
     return _tables_radiance(layer, eta, r, view_deg, cone_deg)
 

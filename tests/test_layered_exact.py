@@ -80,16 +80,15 @@ def test_two_identical_layers_are_the_tabulated_half_space():
     split = LayerStack((layer.replace(thickness=0.7), layer))
     whole = LayerStack((layer,))
     assert models_used(split) == [["exact (Monte Carlo)"] * 3] * 2
-    # 0.2 to 8 transport mean free paths.  Closer to the beam, seen along the normal, the histories'
-    # radiance is 5-12% below the tables' at 0.03-0.15 mfp (measured, seeds 0-2; at 40 degrees it is
-    # within 3%): a known limit of rebuilding a sharply peaked angular shape from four moments summed
-    # over all orders, not tested here
+    # 0.2 to 8 transport mean free paths, where the tables' own angular rebuild (four moments) is unbiased
     r = np.geomspace(0.2, 8.0, 14)
-    for kw in (dict(cone_deg=10.0), dict(view_deg=40.0)):
+    for kw in (dict(cone_deg=25.0), dict(view_deg=40.0)):
         q_mc = radiance(split, r, **kw)[0]
         q_tab = radiance(whole, r, **kw)[0]
-        # 3e5 packets: a point's noise is 2-4% at 0.2-0.5 mfp and under 2% beyond (seeds 0-2 differ by that
-        # much), the tables' 1-2%; the worst of 14 such points is then up to ~3 combined standard errors
+        # 3e5 packets: the histories' radiance counts the exits inside the camera's window (18% of them in a
+        # 25-degree cone, 34% at 40 +- 12 degrees); a point's noise is then 2-4% (seeds 0-2 differ by that
+        # much; in a 15-degree cone, 7% of the exits, 3-7%), the tables' 1-2%; the worst of 14 such points is up
+        # to ~3 combined standard errors
         assert np.median(np.abs(q_mc / q_tab - 1)) < 0.03
         assert np.max(np.abs(q_mc / q_tab - 1)) < 0.12
     assert total_reflectance(split)[0] == pytest.approx(total_reflectance(whole)[0], rel=0.01)
@@ -143,7 +142,65 @@ def test_what_serves_what():
         layered_mc.simulate_histories(_coat_over_base(), 0, 10)
 
 
-def test_a_fit_that_moves_the_geometry_under_the_layered_exact_model_is_warned():
+def test_the_compiled_reweighting_is_the_reference_arithmetic():
+    """Histories.reweighed (one compiled pass) against ratio / placement / tallies / relative_ess in numpy."""
+    stack = _coat_over_base(d=0.3)
+    h = layered_mc.simulate_histories(stack, 0, 20_000, seed=2)
+    mu_lo = math.cos(math.radians(15.0))
+    for d, k in ((0.3, 1.0), (0.25, 1.2), (0.36, 0.8)):
+        ss, st = layered_mc._coefficients(_coat_over_base(coat_ssp=k, d=d), 0)
+        lam = h.scale_of(np.array([d, math.inf]))
+        w = h.w0 * h.ratio(ss, st, lam)
+        top, bot, n_top, n_bot = h.tallies(w, h.placement(lam))
+        got = h.reweighed(ss, st, lam, [(mu_lo, 1.0)])
+        assert np.allclose(got[0][:, :layered_mc.N_MOMENTS], top, rtol=1e-12, atol=0)
+        assert np.allclose(got[2], n_top, rtol=1e-12)
+        assert got[4] == pytest.approx(h.relative_ess(w), rel=1e-12)
+        # the window column counts the exits inside the 15-degree cone, as a direct sum would
+        keep = (h.side == 0) & ~h.simple & (h.mu >= mu_lo)
+        assert got[0][:, -1].sum() == pytest.approx(np.sum(w[keep]) / h.n_photons, rel=1e-12)
+    assert np.array_equal(h.scale_of(np.array([0.6, math.inf])), [2.0, 1.0])
+
+
+def test_a_thickness_reached_by_similarity_matches_a_fresh_simulation():
+    """Histories of a 0.4 mm coat, mapped to 0.32 and 0.5 mm (lengths scaled in the coat, reweighted), against
+    independent simulations at those thicknesses (other seeds)."""
+    h = layered_mc.simulate_histories(_coat_over_base(d=0.4), 0, 200_000, seed=4)
+    for d in (0.32, 0.5):
+        target = _coat_over_base(d=d)
+        ss, st = layered_mc._coefficients(target, 0)
+        lam = h.scale_of(np.array([d, math.inf]))
+        w = h.w0 * h.ratio(ss, st, lam)
+        assert h.relative_ess(w) > 0.5
+        got, got_e = _tally_total(h, w)
+        fresh = layered_mc.simulate_histories(target, 0, 200_000, seed=40 + int(d * 100))
+        ref, ref_e = _tally_total(fresh, fresh.w0)
+        assert abs(got - ref) <= 4.0 * math.hypot(got_e, ref_e)
+        # the radial shape: the moved exits' bins against the fresh run's, 0.1-5 mm, where each holds >= 2000 exits
+        top = h.tallies(w, h.placement(lam))[0][:, 0]
+        top_f = fresh.tallies(fresh.w0)[0][:, 0]
+        c = 0.5 * (h.r_edges_mm[1:-2] + h.r_edges_mm[2:-1])
+        sel = np.nonzero((c > 0.1) & (c < 5.0))[0] + 1
+        assert np.allclose(h.r_edges_mm, fresh.r_edges_mm)
+        ratio = top[sel] / top_f[sel]
+        assert np.median(np.abs(ratio - 1)) < 0.03 and np.max(np.abs(ratio - 1)) < 0.12
+
+
+def test_the_profile_is_continuous_in_the_thickness():
+    """A fit's steps and derivatives need it: exits moved by a small scaling pass on a small share of their weight."""
+    layered_mc.CACHE.clear()
+    r = np.geomspace(0.1, 5.0, 9)
+    q0 = radiance(_coat_over_base(d=0.4), r, model="exact", cone_deg=15.0)[0]
+    n0 = layered_mc.CACHE.simulations
+    dq = []
+    for eps in (1e-6, 1e-4, 1e-2):
+        q = radiance(_coat_over_base(d=0.4 * (1 + eps)), r, model="exact", cone_deg=15.0)[0]
+        dq.append(np.max(np.abs(q / q0 - 1)))
+    assert layered_mc.CACHE.simulations == n0  # mapped, not simulated afresh
+    assert dq[0] < 1e-4 and dq[1] < 1e-2 and dq[0] < dq[1] < dq[2]
+
+
+def test_a_fit_that_moves_the_index_under_the_layered_exact_model_is_warned():
     import warnings
 
     from layerlux.fit import FitWarning, fit_profile
@@ -155,4 +212,9 @@ def test_a_fit_that_moves_the_geometry_under_the_layered_exact_model_is_warned()
         warnings.simplefilter("always")
         fit_profile(prof, stack, free=["0.thickness"], model="exact", local_evaluations=2, global_algorithm="none")
     texts = [str(w.message) for w in caught if issubclass(w.category, FitWarning)]
-    assert any("every trial of thickness is a fresh simulation" in t for t in texts), texts
+    assert not any("fresh simulation" in t for t in texts), texts  # a thickness is reached by similarity
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fit_profile(prof, stack, free=["0.eta"], model="exact", local_evaluations=2, global_algorithm="none")
+    texts = [str(w.message) for w in caught if issubclass(w.category, FitWarning)]
+    assert any("every trial of eta is a fresh simulation" in t for t in texts), texts
