@@ -2,7 +2,7 @@
 
 #: global stages: name -> nlopt algorithm (None: start the local stage at the template's values)
 GLOBAL_ALGORITHMS = {"crs2": "GN_CRS2_LM", "mlsl": "GN_MLSL_LDS", "direct": "GN_DIRECT_L", "none": None}
-#: local stages: name -> nlopt algorithm
-LOCAL_ALGORITHMS = {"bobyqa": "LN_BOBYQA", "sbplx": "LN_SBPLX", "lbfgs": "LD_LBFGS", "slsqp": "LD_SLSQP"}
+#: local stages: name -> nlopt algorithm ("LM": layerlux's own Levenberg-Marquardt on the residuals, fit/optimize.py)
+LOCAL_ALGORITHMS = {"bobyqa": "LN_BOBYQA", "sbplx": "LN_SBPLX", "lbfgs": "LD_LBFGS", "slsqp": "LD_SLSQP", "lm": "LM"}
 #: default lowest signal-to-noise ratio of a bin that is fitted
 MIN_SNR = 3.0

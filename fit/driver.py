@@ -56,6 +56,25 @@ CHI2_P_MIN = 1e-3
 _WINDOW_PASSES = 4
 
 
+#: the default global stage of a stack the layered Monte Carlo serves: none.  A global search's trials lie far
+#: from one another, so nearly every one is a fresh simulation (0.3-10 s per channel, more where a trial's walks
+#: are long: a base of sigma_a 1e-5 mm^-1 takes ~2500 events a packet); CRS2 at 3e4 packets did not finish the
+#: demo's coated sample in 15 minutes.  Its local stage from a generic template (coat 0.5 mm, 0.01 / 1 mm^-1,
+#: base 0.1 / 1) reached the truth's basin (coat sigma_s' +1.9%, thickness +2.4%) in 368 evaluations and 3
+#: simulations; diffusion's optimum as the start led to another basin (reduced chi^2 74)
+LAYERED_GLOBAL = "none"
+#: ... and its local stage: Levenberg-Marquardt (a few Jacobians where BOBYQA took 2435 evaluations in 9 dimensions)
+LAYERED_LOCAL = "lm"
+#: rounds of a layered Monte Carlo fit's local stage (see _centred_rounds), the relative effective sample size
+#: down to which a round reweights its pinned histories, the move in every coordinate below which rounds stop, and
+#: the first trust region of the rounds after the first (unit-cube coordinates; the first round's is 0.05)
+MC_ROUNDS, MC_PINNED_ESS, MC_ROUND_TOL, MC_ROUND_STEP = 4, 0.05, 0.01, 0.005
+#: extra seeds of the layered Monte Carlo that measure its noise at the optimum (with seed 0, two samples a bin,
+#: whose variance the running mean below pools over 7 bins)
+MODEL_NOISE_SEEDS = (1,)
+#: half-width, in bins, of the running mean that smooths the measured model variance along r
+MODEL_NOISE_HALF_WIDTH = 3
+
 #: the index a fit without a template assumes when the profile has no sample_eta (warned and recorded)
 ASSUMED_ETA = 1.4
 
@@ -124,8 +143,8 @@ def fit_profile(
     radiance_model: str = "exitance",
     layer_model: str = "diffusion",
     source: str = "point",
-    global_algorithm: str = "mlsl",
-    local_algorithm: str = "bobyqa",
+    global_algorithm: str | None = None,
+    local_algorithm: str | None = None,
     global_evaluations: int | None = None,
     local_evaluations: int | None = None,
     min_snr: float = MIN_SNR,
@@ -178,7 +197,10 @@ def fit_profile(
         dipole, or the beam-integrated source of
         :func:`layerlux.fit.forward.extended_source_hat`.
     global_algorithm, local_algorithm : str
-        See :mod:`layerlux.fit.optimize`.
+        See :mod:`layerlux.fit.optimize`.  The defaults are "mlsl" and
+        "bobyqa", except for a stack the layered Monte Carlo serves: "none"
+        (the local stage starts at the template's values) and "lm"
+        (:data:`LAYERED_GLOBAL`, :data:`LAYERED_LOCAL`).
     global_evaluations, local_evaluations : int, optional
         Budgets per independent part (defaults there).
     min_snr, r_min_mm, r_max_mm : float
@@ -213,9 +235,9 @@ def fit_profile(
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
     if radiance_model not in RADIANCE_MODELS:
         raise ValueError(f"radiance_model must be one of {RADIANCE_MODELS}, got {radiance_model!r}")
-    if global_algorithm not in GLOBAL_ALGORITHMS:
+    if global_algorithm is not None and global_algorithm not in GLOBAL_ALGORITHMS:
         raise ValueError(f"global algorithm must be one of {sorted(GLOBAL_ALGORITHMS)}, got {global_algorithm!r}")
-    if local_algorithm not in LOCAL_ALGORITHMS:
+    if local_algorithm is not None and local_algorithm not in LOCAL_ALGORITHMS:
         raise ValueError(f"local algorithm must be one of {sorted(LOCAL_ALGORITHMS)}, got {local_algorithm!r}")
     if scale not in ("shared", "rgb"):
         raise ValueError(f"scale must be 'shared' or 'rgb', got {scale!r}")
@@ -286,7 +308,7 @@ def fit_profile(
     fm = ForwardModel(profile.r_lo_mm, profile.r_hi_mm, beam_r_mm=None if beam is None else beam[0],
                       beam=None if beam is None else beam[1], view_angle_deg=float(profile.view_angle_deg),
                       aperture_deg=aperture_deg, model=model, radiance_model=radiance_model, layer_model=layer_model, source=source,
-                      r_min_mm=_grid_floor(template, specs, profile))  # fmt: skip
+                      r_min_mm=_grid_floor(template, specs, profile), beam_edges_mm=beam_rings(profile))  # fmt: skip
     exact_model = fm.is_exact(template)
     geometry_free = sorted({p.name for p in specs if p.name == "eta"})
     if exact_model and fm.served_by(template) == "exact (Monte Carlo)" and geometry_free:
@@ -300,6 +322,11 @@ def fit_profile(
             FitWarning,
             stacklevel=2,
         )
+    mc_layered = exact_model and fm.served_by(template) == "exact (Monte Carlo)"
+    if global_algorithm is None:
+        global_algorithm = LAYERED_GLOBAL if mc_layered else "mlsl"
+    if local_algorithm is None:
+        local_algorithm = LAYERED_LOCAL if mc_layered else "bobyqa"
     if r_min_mfp == "auto":
         # the exact model holds at the beam; diffusion does not within about a mean free path of it
         r_min_mfp = None if exact_model else 1.0
@@ -321,7 +348,7 @@ def fit_profile(
             share = beat["evals"] / (beat["evals"] + 300.0)
             report(min(0.95, (done[0] + 0.9 * share) / (3.0 * len(parts))))
 
-    def optimise(u, mask, glob, tag, refine_factor=None, local=True):
+    def optimise(u, mask, glob, tag, refine_factor=None, local=True, initial_step=None):
         for idx, chans in parts:
             if not idx:  # only a per-channel scale to solve for: closed form
                 continue
@@ -336,6 +363,12 @@ def fit_profile(
                 w[idx] = v
                 return obj.cost(param.u_to_theta(w))
 
+            def residual(v, idx=idx, base=base, obj=obj):
+                heartbeat()
+                w = base.copy()
+                w[idx] = v
+                return obj.residuals(param.u_to_theta(w))
+
             def soft_cost(v, idx=idx, base=base, obj=soft):
                 heartbeat()
                 w = base.copy()
@@ -346,7 +379,8 @@ def fit_profile(
             below = None if refine_factor is None else refine_factor * cost(u[idx])
             v, f, st = minimise(cost, u[idx], global_algorithm=glob, local_algorithm=local_algorithm,
                                 global_evaluations=global_evaluations, local_evaluations=local_evaluations, seed=seed,
-                                refine_below=below, global_fun=soft_cost, local_stage=local)  # fmt: skip
+                                refine_below=below, global_fun=soft_cost, local_stage=local,
+                                initial_step=initial_step, residual_fun=residual)  # fmt: skip
             if below is None or f < cost(u[idx]):
                 u[idx] = v
             stages.extend((part, s) for s in st)
@@ -357,7 +391,10 @@ def fit_profile(
     # with a window to come, the first search only finds the basin (robustly); the
     # local refinement waits for the window, which the basin's mean free path sets
     windowed = bool(r_min_mfp) and global_algorithm != "none"
-    u = optimise(u, mask, global_algorithm, "", local=not windowed)
+    if mc_layered:
+        u = _centred_rounds(u, mask, param, fm, optimise, global_algorithm)
+    else:
+        u = optimise(u, mask, global_algorithm, "", local=not windowed)
     if r_min_mfp:
         # the diffusion models fail within about a transport mean free path of the
         # source: drop those bins, with the mean free path of the fit so far, until
@@ -374,7 +411,13 @@ def fit_profile(
                 u, mask = _settle_window(u2, mask, mask_base, param, profile, r_min_mfp, optimise, " (after the second search)")
 
     theta = param.u_to_theta(u)
-    full = Objective(fm, param, profile, mask, channels=tuple(sorted(touched)))
+    model_sigma, model_noise = None, ""
+    if mc_layered and fm.served_by(param.stack(theta)) == "exact (Monte Carlo)":
+        model_sigma = _model_noise(fm, param.stack(theta), mask)
+        med = float(np.median(model_sigma[mask]))
+        model_noise = (f"the layered Monte Carlo's own noise, measured at the optimum from {1 + len(MODEL_NOISE_SEEDS)} "
+                       f"seeds (median {100 * med:.2g}% a bin)")  # fmt: skip
+    full = Objective(fm, param, profile, mask, channels=tuple(sorted(touched)), model_sigma=model_sigma)
     M, log_s = full.model(theta)
     rho = full.residuals_from(M, log_s)
     chi2 = float(np.sum(rho**2))
@@ -466,11 +509,79 @@ def fit_profile(
         reduced_chi2=chi2 / dof if dof > 0 else math.inf, covariance_scaled=inflated, r_mm=profile.r_mm,
         data=profile.value, data_stderr=profile.stderr, model=model, residuals=res_out, mask=full._use,
         success=success, message=message, warnings=tuple(notes), stages=tuple(stages), status=status,
-        chi2_p_value=p_value,
+        chi2_p_value=p_value, model_noise=model_noise,
         n_evaluations=fm.n_evaluations, radiance_model="exact" if exact_model else radiance_model,
         layer_model=layer_model, source=source,
         view_angle_deg=float(profile.view_angle_deg), elapsed_s=time.perf_counter() - t0, provenance=prov,
     )  # fmt: skip
+
+
+def _centred_rounds(u, mask, param, fm, optimise, global_algorithm):
+    """The local stage of a layered Monte Carlo fit in rounds, each on histories centred at its start.
+
+    Each round simulates afresh at its starting point and optimises with those
+    histories pinned (reweighted and rescaled down to a relative effective
+    sample size of :data:`MC_PINNED_ESS`, so the objective is one smooth function
+    through the round); the next round centres them at the result.  Rounds end
+    when no coordinate moves by more than :data:`MC_ROUND_TOL` (in the fit's
+    coordinates: ln of a coefficient), or after :data:`MC_ROUNDS`.
+    """
+    from layerlux.profiles import layered_mc
+
+    settled = False
+    for k in range(MC_ROUNDS):
+        layered_mc.CACHE.clear()
+        fm.predict(param.stack(param.u_to_theta(u)))  # simulates at the round's start
+        before = param.u_to_theta(u)
+        with layered_mc.CACHE.pinned(MC_PINNED_ESS):
+            u = optimise(u, mask, global_algorithm if k == 0 else "none", f" (round {k + 1})",
+                         initial_step=None if k == 0 else MC_ROUND_STEP)  # fmt: skip
+        if np.max(np.abs(param.u_to_theta(u) - before)) <= MC_ROUND_TOL:
+            settled = True
+            break
+    if not settled:  # the reported model: histories centred at the result
+        layered_mc.CACHE.clear()
+        fm.predict(param.stack(param.u_to_theta(u)))
+    return u
+
+
+def beam_rings(profile: RadialProfile) -> np.ndarray | None:
+    """The ring edges an acquired beam's values are means over, or None when they are not the profile's bins.
+
+    acquire bins the white reference on the sample's own rings, so the beam's
+    m radii are the profile's first m bin radii (to the pixel weights' rounding).
+    """
+    m = int(np.asarray(profile.beam_r_mm).size)
+    if m == 0 or m > profile.n_bins:
+        return None
+    r = np.asarray(profile.r_mm[:m], float)
+    width = np.asarray(profile.r_hi_mm[:m]) - np.asarray(profile.r_lo_mm[:m])
+    if float(profile.r_lo_mm[0]) != 0.0 or np.any(np.abs(np.asarray(profile.beam_r_mm) - r) > 0.05 * width):
+        return None
+    edges = np.append(profile.r_lo_mm[:m], profile.r_hi_mm[m - 1])
+    return edges if np.all(np.diff(edges) > 0) else None
+
+
+def _model_noise(fm: ForwardModel, stack: LayerStack, mask: np.ndarray) -> np.ndarray:
+    """The layered Monte Carlo's noise in ln Q per bin at ``stack``, (3, n): the spread of the prediction over
+    independent seeds (0 and :data:`MODEL_NOISE_SEEDS`), its variance smoothed along r by a running mean over
+    2 MODEL_NOISE_HALF_WIDTH + 1 bins (two samples a bin are too few on their own); 0 outside ``mask``."""
+    preds = []
+    for seed in (0, *MODEL_NOISE_SEEDS):
+        fm.seed = seed
+        try:
+            preds.append(np.log(np.maximum(fm.predict(stack), 1e-300)))
+        finally:
+            fm.seed = 0
+    var = np.var(np.array(preds), axis=0, ddof=1)
+    k = 2 * MODEL_NOISE_HALF_WIDTH + 1
+    out = np.zeros_like(var)
+    for c in range(3):
+        v = np.where(mask[c], var[c], 0.0)
+        n = np.convolve(mask[c].astype(float), np.ones(k), mode="same")
+        s = np.convolve(v, np.ones(k), mode="same")
+        out[c] = np.where(mask[c] & (n > 0), s / np.maximum(n, 1.0), 0.0)
+    return np.sqrt(out)
 
 
 def chi2_p_value(chi2: float, dof: int) -> float:

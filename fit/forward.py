@@ -72,12 +72,65 @@ def _beam_edges(r: np.ndarray) -> np.ndarray:
     return edges
 
 
-def beam_hat(beam_r_mm, beam, k) -> np.ndarray:
+#: sub-annuli per ring of the reconstructed beam, and multiplicative passes of its reconstruction
+BEAM_SUB, BEAM_PASSES = 16, 30
+
+
+def ring_means_to_profile(edges_mm, means, *, sub: int = BEAM_SUB, passes: int = BEAM_PASSES):
+    """A beam measured as ring means, as a continuous radial profile sampled on sub-annuli: (radii (n,), values
+    (3, n), edges (n + 1,)), n = sub per ring.
+
+    Taking each ring's mean as the beam's value all over the ring moves light
+    outwards inside it (a Gaussian of 1/e^2 radius 0.15 mm falls to 0.61 of
+    its peak across a first ring of 0.075 mm), which broadens the beam the
+    model convolves with: the fitted plastic's model was 3% low in the first
+    bin and 5% high at 0.2 mm at the true stack, against +2% / +1.3% with the
+    true beam.  Here ln of the profile is piecewise linear in r^2 through a
+    value at each ring's mean radius (a Gaussian is exactly that; extended to
+    r = 0 along its first segment, flat beyond the last), its values found by
+    multiplicative passes v <- v m / <v> until its ring means <v> are the
+    measured m (rings at or below zero are held at 1e-12 of the peak and drawn
+    as zero).
+    """
+    e = np.asarray(edges_mm, float)
+    m = np.maximum(np.asarray(means, float), 0.0)
+    n_ring = e.size - 1
+    frac = (np.arange(sub) + 0.5) / sub
+    fine_e = np.append((e[:-1, None] + np.diff(e)[:, None] * (np.arange(sub) / sub)[None, :]).ravel(), e[-1])
+    fine_r = (e[:-1, None] + np.diff(e)[:, None] * frac[None, :]).ravel()
+    area = np.pi * np.diff(fine_e**2)
+    ring = np.repeat(np.arange(n_ring), sub)
+    ring_area = np.bincount(ring, area, minlength=n_ring)
+    # mean radius of each ring (area weighted): the nodes of the piecewise-linear profile
+    nodes = np.bincount(ring, area * fine_r, minlength=n_ring) / ring_area
+    u, un = fine_r**2, nodes**2
+
+    def profile(vc):
+        lv = np.log(vc)
+        f = np.interp(u, un, lv)
+        if vc.size > 1:  # below the first node: the first segment's line
+            slope = (lv[1] - lv[0]) / (un[1] - un[0])
+            f = np.where(u < un[0], lv[0] + slope * (u - un[0]), f)
+        return np.exp(f)
+
+    out = np.empty((m.shape[0], fine_r.size))
+    for c in range(m.shape[0]):
+        floor = 1e-12 * max(float(m[c].max()), 1e-300)
+        vc = np.maximum(m[c], floor)
+        for _ in range(passes):
+            mean = np.bincount(ring, area * profile(vc), minlength=n_ring) / ring_area
+            vc = np.maximum(vc * np.maximum(m[c], floor) / np.maximum(mean, 1e-300), floor)
+        out[c] = np.where(profile(vc) > 2.0 * floor, profile(vc), 0.0)
+    return fine_r, out, fine_e
+
+
+def beam_hat(beam_r_mm, beam, k, edges_mm=None) -> np.ndarray:
     """Hankel transform B^(k) of a binned beam profile, normalised to B^(0) = 1, (3, nk).
 
     The beam (3, m) is taken as constant on annuli whose edges lie halfway
-    between its radii (the first at 0), and
-    2 pi int_a^b J0(k r) r dr = 2 pi [r J1(k r) / k]_a^b is exact on each.
+    between its radii (the first at 0), or on the annuli ``edges_mm`` (m + 1,)
+    when given, and 2 pi int_a^b J0(k r) r dr = 2 pi [r J1(k r) / k]_a^b is
+    exact on each.
     """
     r = np.asarray(beam_r_mm, dtype=float)
     b = np.asarray(beam, dtype=float)
@@ -87,7 +140,7 @@ def beam_hat(beam_r_mm, beam, k) -> np.ndarray:
         raise ValueError("the beam profile holds NaN or infinite values")
     if r.size > 1 and np.any(np.diff(r) <= 0):
         raise ValueError("beam_r_mm must be increasing")
-    edges = _beam_edges(r)
+    edges = _beam_edges(r) if edges_mm is None else np.asarray(edges_mm, float)
     k = np.asarray(k, dtype=float)
     kr = np.outer(edges, k)
     k_safe = np.where(k > 0, k, 1.0)[None, :]
@@ -114,6 +167,10 @@ class ForwardModel:
     beam_r_mm, beam : (m,), (3, m), optional
         The beam profile (any normalisation; it is renormalised to unit
         power).  None: a point beam.
+    beam_edges_mm : (m + 1,), optional
+        The rings the beam's values are means over (an acquired beam's bins):
+        the beam is then rebuilt as a continuous profile with those ring means
+        (:func:`ring_means_to_profile`) instead of being taken as constant on each ring.
     view_angle_deg : float
         Camera angle from the normal, degrees.
     aperture_deg : float
@@ -158,6 +215,7 @@ class ForwardModel:
         source: str = "point",
         r_min_mm: float | None = None,
         packets: int | None = None,
+        beam_edges_mm=None,
     ):
         lo = np.asarray(r_lo_mm, dtype=float)
         hi = np.asarray(r_hi_mm, dtype=float)
@@ -175,6 +233,8 @@ class ForwardModel:
             raise ValueError(f"model must be one of {MODELS}, got {model!r}")
         self.model = model
         self.packets = packets
+        #: the layered Monte Carlo's seed (the fit measures the model's noise by changing it)
+        self.seed = 0
         if not (0.0 <= aperture_deg < 90.0) or (aperture_deg > 0 and view_angle_deg != 0):
             raise ValueError(f"aperture_deg must be in [0, 90) degrees, and 0 for an oblique camera, got {aperture_deg!r}")
         self.aperture_deg = float(aperture_deg)
@@ -187,11 +247,18 @@ class ForwardModel:
         self.r_mm = model_grid(float(hi.max()), r_min_mm=1e-4 if r_min_mm is None else r_min_mm)
         self.plan = HankelPlan(self.r_mm)
         self.k = self.plan.k
-        self.beam_hat = None if beam is None else beam_hat(beam_r_mm, beam, self.k)
+        b_edges = None
+        if beam is not None and beam_edges_mm is not None:
+            be = np.asarray(beam_edges_mm, float)
+            if be.shape != (np.asarray(beam_r_mm).size + 1,) or np.any(np.diff(be) <= 0) or be[0] != 0.0:
+                raise ValueError(f"beam_edges_mm must be the {np.asarray(beam_r_mm).size + 1} increasing ring edges "
+                                 f"of the beam from 0, got {be.shape}")  # fmt: skip
+            beam_r_mm, beam, b_edges = ring_means_to_profile(be, beam)
+        self.beam_hat = None if beam is None else beam_hat(beam_r_mm, beam, self.k, b_edges)
         if beam is not None:
-            # the beam's power on each of its annuli (edges halfway between its radii, as beam_hat), per channel
+            # the beam's power on each of its annuli (as beam_hat takes them), per channel
             br = np.asarray(beam_r_mm, dtype=float)
-            w = np.asarray(beam, dtype=float) * np.pi * np.diff(_beam_edges(br) ** 2)[None, :]
+            w = np.asarray(beam, dtype=float) * np.pi * np.diff((_beam_edges(br) if b_edges is None else b_edges) ** 2)[None, :]
             self._beam_r, self._beam_w = br, w / w.sum(axis=1, keepdims=True)
             self.beam_rms_mm = float(np.sqrt(np.max(self._beam_w @ br**2)))
         # cumulative energy int_0^r Q r' dr' by the trapezoid rule in ln r (Q r^2 d ln r),
@@ -209,15 +276,12 @@ class ForwardModel:
     def served_by(self, stack: LayerStack) -> str:
         """The profiles core's model for this stack (:func:`layerlux.profiles.models_used`), as the fit uses it.
 
-        Under "auto" a stack that only the layered Monte Carlo serves exactly is
-        fitted with diffusion: a fit that moves a thickness simulates afresh at
-        every trial (seconds each), and a fit of the coefficients alone pays a
-        simulation whenever its steps outgrow the reweighting.  "exact" takes it.
+        A layered stack is served by the reweighted Monte Carlo histories under
+        "auto" as under "exact": new coefficients and thicknesses are a
+        reweighting of the same histories, and a fresh simulation is paid only
+        when a step outgrows them.
         """
-        used = models_used(stack, self.model)[0][0]
-        if self.model == "auto" and used == "exact (Monte Carlo)":
-            return "diffusion (auto: the layered exact model is a Monte Carlo in the loop; model 'exact' takes it)"
-        return used
+        return models_used(stack, self.model)[0][0]
 
     def is_exact(self, stack: LayerStack) -> bool:
         """Whether the profiles core serves this stack with its exact model in this fit."""
@@ -254,7 +318,7 @@ class ForwardModel:
                 Q = _tables_radiance(layer, eta, self.r_mm, self.view_angle_deg, self.aperture_deg, chans)
             else:
                 chans = (0, 1, 2)
-                Q = model_radiance(stack, self.r_mm, **ang, packets=self.packets)
+                Q = model_radiance(stack, self.r_mm, **ang, packets=self.packets, seed=self.seed)
             if self.beam_hat is None:
                 Q, pk = np.maximum(Q, _FLOOR * np.max(Q, axis=-1, keepdims=True)), peak
             else:

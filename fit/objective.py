@@ -84,6 +84,9 @@ class Objective:
         razor-thin valley a global search can miss, and no diffusion model is
         better than about 10% anyway; the local stage and everything reported
         use the error bars alone.
+    model_sigma : (3, n) float, optional
+        The forward model's own noise per bin, in ln Q (a Monte Carlo model's),
+        added in quadrature to the profile's.
     """
 
     forward: ForwardModel
@@ -92,6 +95,7 @@ class Objective:
     mask: np.ndarray
     channels: tuple[int, ...] = (0, 1, 2)
     log_floor: float = 0.0
+    model_sigma: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         v = np.asarray(self.profile.value, float)
@@ -99,6 +103,8 @@ class Objective:
         with np.errstate(invalid="ignore", divide="ignore"):
             self.log_q = np.where(self.mask, np.log(np.where(self.mask, v, 1.0)), 0.0)
             self.sigma = np.where(self.mask, np.hypot(e / np.where(self.mask, v, 1.0), self.log_floor), np.inf)
+        if self.model_sigma is not None:
+            self.sigma = np.where(self.mask, np.hypot(self.sigma, np.asarray(self.model_sigma, float)), np.inf)
         self.weight = np.where(self.mask, 1.0 / self.sigma**2, 0.0)
         sel = np.zeros(3, bool)
         sel[list(self.channels)] = True

@@ -19,6 +19,16 @@ quadratic models, derivative free; the default), ``"sbplx"`` (LN_SBPLX), or the
 gradient methods ``"lbfgs"`` (LD_LBFGS) and ``"slsqp"`` (LD_SLSQP) with
 central finite-difference gradients.
 
+``"lm"`` is Levenberg-Marquardt on the residual vector (not nlopt's; Marquardt,
+J. SIAM 11, 431, 1963): forward-difference Jacobians, the damped Gauss-Newton
+step (J^T J + lambda diag(J^T J)) d = -J^T r clipped to the box, lambda
+divided by 3 on a step that lowers chi^2 and multiplied by 4 on one that
+does not.  A least-squares cost near its optimum is nearly quadratic in
+the step, which Gauss-Newton uses and a derivative-free method must
+discover: it needs a few Jacobians (n + 1 evaluations each) where BOBYQA
+spends hundreds of evaluations in 9 dimensions, which matters where an
+evaluation is a Monte Carlo reweighting.
+
 The local stage starts from the best point the global stage saw
 and is restarted from its own result (up to ``restarts`` times) while that
 lowers the cost by more than ``restart_tol`` relative: BOBYQA's trust region
@@ -128,6 +138,8 @@ def minimise(
     refine_below: float | None = None,
     global_fun: Callable[[np.ndarray], float] | None = None,
     local_stage: bool = True,
+    initial_step: float | None = None,
+    residual_fun: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> tuple[np.ndarray, float, list[Stage]]:
     """Minimise ``fun`` over the unit cube from ``u0``; returns (u, cost, stages).
 
@@ -136,6 +148,10 @@ def minimise(
     local stage and every reported cost use ``fun``).
 
     ``local_stage`` False: the global stage only (its best point and cost).
+
+    ``initial_step``: the local stage's first trust region in unit-cube
+    coordinates (default 0.05, a twentieth of the box; smaller to polish a
+    point already near the optimum).
 
     ``refine_below``: skip the local stage when the global stage's best cost
     is not below it (a second search that found nothing better than a known
@@ -183,6 +199,15 @@ def minimise(
         if (refine_below is not None and not best_f < refine_below) or not local_stage:
             return np.asarray(start, dtype=float), float(best_f), stages
     lname = LOCAL_ALGORITHMS[local_algorithm]
+    if lname == "LM":
+        if residual_fun is None:
+            raise ValueError("local algorithm 'lm' needs the residuals (residual_fun)")
+        u, f, n_lm, converged, msg = levenberg_marquardt(residual_fun, start, max_evaluations=l_evals, xtol=xtol,
+                                                        ftol=max(ftol, LM_FTOL))  # fmt: skip
+        if math.isfinite(best_f) and best_f < f:
+            u, f = start, best_f
+        stages.append(Stage(lname, n_lm, f, converged, msg))
+        return np.asarray(u, dtype=float), float(f), stages
     u, f = start, best_f
     total = 0
     converged, msg = False, ""
@@ -196,7 +221,7 @@ def minimise(
         opt.set_xtol_rel(xtol)
         opt.set_ftol_rel(ftol)
         # BOBYQA's first trust region: a twentieth of the box
-        opt.set_initial_step(np.full(n, 0.05))
+        opt.set_initial_step(np.full(n, 0.05 if initial_step is None else float(initial_step)))
         code, text = _run(opt, tracked, u)
         total += tracked.n
         prev = f
@@ -220,3 +245,80 @@ def minimise(
         msg += f" after {attempt} restart{'s' if attempt > 1 else ''}"
     stages.append(Stage(lname, total, f, converged, msg))
     return np.asarray(u, dtype=float), float(f), stages
+
+
+#: Levenberg-Marquardt: forward-difference step in unit-cube coordinates, first damping, at most this many
+#: rejected steps in a row
+LM_STEP, LM_LAMBDA0, LM_MAX_REJECT = 1e-6, 1e-3, 12
+#: Levenberg-Marquardt stops on a step that lowers chi^2 by less than this, relative (2e-4 on a chi^2 of 200: far
+#: below the change of 1 that moves a parameter by its error bar).  1e-4 stopped the demo's coated fit at chi^2
+#: 4838 (a damped step's small gain says little of the distance to the optimum); 1e-6 reaches the basin
+LM_FTOL = 1e-6
+
+
+def levenberg_marquardt(residual_fun: Callable[[np.ndarray], np.ndarray], u0: np.ndarray, *,
+                        max_evaluations: int = 1000, xtol: float = 1e-6,
+                        ftol: float = 1e-9) -> tuple[np.ndarray, float, int, bool, str]:  # fmt: skip
+    """Minimise sum r(u)^2 over the unit cube from u0 (see the module notes); returns (u, chi^2, evaluations,
+    converged, message).
+
+    Coordinates pinned at a bound by the gradient are held there (a projected
+    step); converged when a step lowers chi^2 by less than ``ftol`` relative or
+    moves no coordinate by more than ``xtol``.
+    """
+    n = int(np.asarray(u0).size)
+    evals = [0]
+
+    def res(u):
+        evals[0] += 1
+        r = np.asarray(residual_fun(u), float)
+        return np.where(np.isfinite(r), r, 1e150)
+
+    u = np.clip(np.asarray(u0, float), 0.0, 1.0)
+    r = res(u)
+    f = float(r @ r)
+    lam = LM_LAMBDA0
+    while evals[0] + n + 1 <= max_evaluations:
+        J = np.empty((r.size, n))
+        for k in range(n):
+            h = LM_STEP if u[k] + LM_STEP <= 1.0 else -LM_STEP
+            up = u.copy()
+            up[k] += h
+            J[:, k] = (res(up) - r) / h
+        g = J.T @ r
+        A = J.T @ J
+        # a coordinate at a bound whose gradient pushes it outwards stays there
+        free = ~(((u <= 0.0) & (g > 0)) | ((u >= 1.0) & (g < 0)))
+        if not np.any(free):
+            return u, f, evals[0], True, "converged (every coordinate held at a bound)"
+        Af = A[np.ix_(free, free)]
+        D = np.diag(np.maximum(np.diag(Af), 1e-300))
+        rejected = 0
+        while True:
+            try:
+                d = np.zeros(n)
+                d[free] = np.linalg.solve(Af + lam * D, -g[free])
+            except np.linalg.LinAlgError:
+                lam *= 4.0
+                rejected += 1
+                if rejected > LM_MAX_REJECT:
+                    return u, f, evals[0], False, "lm: the normal equations are singular"
+                continue
+            u_new = np.clip(u + d, 0.0, 1.0)
+            step = float(np.max(np.abs(u_new - u)))
+            if step <= xtol:
+                return u, f, evals[0], True, "converged (parameter tolerance)"
+            r_new = res(u_new)
+            f_new = float(r_new @ r_new)
+            if f_new < f:
+                gain = (f - f_new) / max(f, 1e-300)
+                u, r, f = u_new, r_new, f_new
+                lam = max(lam / 3.0, 1e-12)
+                if gain <= ftol:
+                    return u, f, evals[0], True, "converged (cost tolerance)"
+                break
+            lam *= 4.0
+            rejected += 1
+            if rejected > LM_MAX_REJECT or evals[0] >= max_evaluations:
+                return u, f, evals[0], True, "converged (no step lowers chi^2)"
+    return u, f, evals[0], False, f"lm used its evaluation budget without converging ({evals[0]} evaluations)"

@@ -175,6 +175,7 @@ class FitResult:
     provenance: dict = field(default_factory=dict)
     status: str = ""
     chi2_p_value: float = math.nan
+    model_noise: str = ""
 
     def __post_init__(self) -> None:
         for name in ("values", "stderr", "log_stderr", "correlation", "constrained", "scale", "scale_stderr",
@@ -229,7 +230,8 @@ class FitResult:
         lines.append(f"  chi2 {self.chi2:.4g} on {self.dof} dof (reduced {self.reduced_chi2:.3g}, p {self.chi2_p_value:.3g})"
                      + ("; the error bars are scaled by its square root, a stand-in for the model error the "
                         "declared noise does not cover" if self.covariance_scaled else "; the error bars are "
-                        "statistical only (no model-error term)"))  # fmt: skip
+                        "statistical only (no model-error term)")
+                     + (f"; the noise includes {self.model_noise}" if self.model_noise else ""))  # fmt: skip
         ev = ", ".join(f"{k} {v}" for k, v in self.evaluations_by_stage.items())
         lines.append(f"  {self.n_evaluations} model evaluations ({ev}, rest Jacobian), {self.elapsed_s:.2f} s")
         for wtext in self.warnings:
@@ -257,7 +259,8 @@ class FitResult:
             "message": self.message,
             "chi2_p_value": _json_num(self.chi2_p_value),
             "error_bars": ("statistical, scaled by sqrt(reduced chi^2) for unmodelled error" if self.covariance_scaled
-                           else "statistical only"),
+                           else "statistical only") + (f"; the noise includes {self.model_noise}" if self.model_noise
+                                                       else ""),  # fmt: skip
             "parameters": params,
             "correlation": corr,
             "scale": {"mode": self.scale_mode, "value": [_json_num(x) for x in self.scale],

@@ -76,7 +76,10 @@ L. Wang, S. L. Jacques, L. Zheng, Comput. Methods Programs Biomed. 47, 131
 
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
 import math
+import os
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -105,9 +108,11 @@ N_MOMENTS = 4
 #: histories kept per geometry cache
 _CACHE_GEOMETRIES = 8
 _BATCH = 16384
+#: threads a simulation's batches run on (its kernel releases the GIL)
+SIMULATION_THREADS = max(1, min(4, os.cpu_count() or 1))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_threshold, survival,
             side, r_out, mu_out, w_out, n_out, len_out, rho_out, simple, start):  # fmt: skip
     """Follow packets of one channel and record every scattered exit from index ``start``; returns the new end.
@@ -236,7 +241,9 @@ def _reweigh_kernel(side, simple, bin_index, r_mm, rho, n, length, w0, mu, sigma
         s02 += w0[e] * w0[e]
         j = bin_index[e]
         f = 0.0
-        if scaled and r_mm[e] > 0.0:
+        # the radius from the per-layer displacements even when no layer is scaled (then it is r_mm to rounding),
+        # so that the profile is continuous at lambda = 1 as well
+        if r_mm[e] > 0.0:
             x = 0.0
             y = 0.0
             for i in range(L):
@@ -322,6 +329,11 @@ class Histories:
     moments: np.ndarray  # (E, N_MOMENTS): mu^m
     elapsed_s: float
     seed: int
+    #: effective exits per radial bin at the simulated coefficients, top and bottom (B,): what the smoothing of the
+    #: profiles decides by, fixed per run so that the profile is a continuous function of the coefficients and
+    #: thicknesses it is reweighted to (a decision by the reweighted counts would jump where one crosses a threshold)
+    count_top0: np.ndarray | None = None
+    count_bot0: np.ndarray | None = None
 
     def scale_of(self, thickness: np.ndarray) -> np.ndarray:
         """Per layer, the factor lambda = d / d0 that maps these histories onto thicknesses d (1 for a half-space)."""
@@ -347,7 +359,7 @@ class Histories:
 
     def placement(self, scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
         """Where each exit lands with the layers' lateral displacements scaled by ``scale``: (bin j, fraction f), or
-        None for the simulated thicknesses.
+        None (the simulated bins) for ``scale`` None.
 
         An exit whose radius moves from r0 to r (by d ln r = ln(r / r0)) is
         moved by that much in ln r as a top hat one bin wide that starts at its
@@ -359,9 +371,9 @@ class Histories:
         linear in the thickness, and a bin's exits, evenly spread inside it,
         pass on the same mass on average.
         """
-        if scale is None or np.all(np.asarray(scale) == 1.0):
+        if scale is None:
             return None
-        xy = np.einsum("eld,l->ed", self.rho_mm.astype(float), np.asarray(scale, float))
+        xy = np.einsum("eld,l->ed", self.rho_mm, np.asarray(scale, float))
         r = np.hypot(xy[:, 0], xy[:, 1])
         dln = math.log(self.r_edges_mm[2] / self.r_edges_mm[1])
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -470,7 +482,7 @@ def _compile() -> None:
             0)  # fmt: skip
     o = np.ones(1)
     _reweigh_kernel(np.zeros(E, np.int8), np.zeros(E, np.bool_), np.zeros(E, np.int64), np.ones(E),
-                    np.zeros((E, 1, 2), np.float32), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros(E),
+                    np.zeros((E, 1, 2)), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros(E),
                     np.ones(E), o, o, o, o, o, True, 0.1, 3, 1.0, np.zeros(1), o, np.zeros((3, N_MOMENTS + 1)),
                     np.zeros(3), np.zeros(3), np.zeros(3))  # fmt: skip
     _COMPILED = True
@@ -515,26 +527,40 @@ def simulate_histories(stack: LayerStack, channel: int, n_photons: int = DEFAULT
     rho = np.zeros((N, L, 2))
     simple = np.zeros(N, np.bool_)
     t0 = time.perf_counter()
-    k = 0
-    done = 0
-    b = 0
-    while done < N:
-        nb = min(_BATCH, N - done)
+    starts = list(range(0, N, _BATCH))
+
+    def batch(b: int) -> int:
+        # each batch writes its exits from its first packet's slot (a packet leaves at most once): batches are
+        # independent, so they run on threads (the kernel holds no GIL) and the result does not depend on how many
+        nb = min(_BATCH, N - starts[b])
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(channel, b)))
-        k = _record(rng, nb, z_top, z_bot, sa, st, g, n_index, w_launch, 1e-4, 0.1,
-                    side, r, mu, w, n, ln, rho, simple, k)  # fmt: skip
-        done += nb
-        b += 1
-        if progress is not None:
-            progress(done / N)
+        return _record(rng, nb, z_top, z_bot, sa, st, g, n_index, w_launch, 1e-4, 0.1,
+                       side, r, mu, w, n, ln, rho, simple, starts[b])  # fmt: skip
+
+    ends = [0] * len(starts)
+    workers = max(1, min(SIMULATION_THREADS, len(starts)))
+    with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+        futures = {pool.submit(batch, b): b for b in range(len(starts))}
+        done = 0
+        for fut in concurrent.futures.as_completed(futures):
+            b = futures[fut]
+            ends[b] = fut.result()
+            done += min(_BATCH, N - starts[b])
+            if progress is not None:
+                progress(done / N)
+    keep = np.concatenate([np.arange(a, e) for a, e in zip(starts, ends)])
     edges = _radial_edges(stack)
-    r = r[:k]
+    r = r[keep]
     idx = np.searchsorted(edges, r, side="right") - 1
     idx = np.clip(idx, 0, edges.size - 2)
-    mom = np.stack([mu[:k] ** j for j in range(N_MOMENTS)], axis=1)
-    return Histories(_structure(stack), ss, st, _thicknesses(stack), N, w_launch, side[:k].copy(), r, mu[:k].copy(),
-                     w[:k].copy(), n[:k].copy(), ln[:k].copy(), rho[:k].astype(np.float32), simple[:k].copy(), edges,
-                     idx, mom, time.perf_counter() - t0, int(seed))  # fmt: skip
+    mu = mu[keep]
+    mom = np.stack([mu**j for j in range(N_MOMENTS)], axis=1)
+    h = Histories(_structure(stack), ss, st, _thicknesses(stack), N, w_launch, side[keep], r, mu, w[keep], n[keep],
+                  ln[keep], rho[keep], simple[keep], edges, idx, mom, time.perf_counter() - t0, int(seed))  # fmt: skip
+    _, _, n_top0, n_bot0, _ = h.reweighed(ss, st)
+    object.__setattr__(h, "count_top0", n_top0)
+    object.__setattr__(h, "count_bot0", n_bot0)
+    return h
 
 
 class _Cache:
@@ -550,9 +576,46 @@ class _Cache:
     def __init__(self) -> None:
         self._store: OrderedDict = OrderedDict()
         self.simulations = 0
+        #: while pinned (see :meth:`pinned`), the smallest relative ESS at which a run is still reweighted
+        self._min_ess: float | None = None
 
     def clear(self) -> None:
         self._store.clear()
+
+    @contextlib.contextmanager
+    def pinned(self, min_ess: float = 0.05):
+        """Within the block, reweight the runs held down to a relative ESS of ``min_ess`` before simulating afresh.
+
+        An optimiser needs a smooth objective: every fresh simulation is a new
+        noise realisation, a jump in the cost that can stop a trust-region
+        method short of the optimum.  A fit therefore centres the histories at
+        its current point (:meth:`recentre`), optimises with them pinned, and
+        centres them again at the result until it stops moving.
+        """
+        old = self._min_ess
+        self._min_ess = float(min_ess)
+        try:
+            yield self
+        finally:
+            self._min_ess = old
+
+    def recentre(self, stack: LayerStack, n_photons: int = DEFAULT_PACKETS, seed: int = 0, progress=None) -> None:
+        """Simulate every distinct channel of ``stack`` afresh and keep only those runs for its structure."""
+        stack = as_stack(stack)
+        key = (_structure(stack), int(n_photons), int(seed))
+        runs = []
+        seen = set()
+        for c in range(3):
+            ss, st = _coefficients(stack, c)
+            if (tuple(ss), tuple(st)) in seen:
+                continue
+            seen.add((tuple(ss), tuple(st)))
+            runs.append(simulate_histories(stack, c, n_photons, seed=seed, progress=progress))
+            self.simulations += 1
+        self._store[key] = runs
+        self._store.move_to_end(key)
+        while len(self._store) > _CACHE_GEOMETRIES:
+            self._store.popitem(last=False)
 
     def tallies(self, stack: LayerStack, c: int, n_photons: int, seed: int, progress=None, windows=()):
         """(histories, top, bottom, their effective counts, relative ESS) at the stack's channel-c coefficients and
@@ -575,7 +638,7 @@ class _Cache:
                 best = (h, *out)
             if out[-1] >= 0.999:
                 break
-        if best is not None and best[-1] >= MIN_ESS:
+        if best is not None and best[-1] >= (MIN_ESS if self._min_ess is None else self._min_ess):
             return best
         h = simulate_histories(stack, c, n_photons, seed=seed, progress=progress)
         self.simulations += 1
@@ -798,7 +861,8 @@ def profiles(stack: LayerStack, r_mm: np.ndarray, *, what: str, view_deg: float 
     r = np.asarray(r_mm, float)
     out = np.zeros((3, r.size))
     windows = [camera_window(view_deg, cone_deg)] if what == "Q" else []
-    for c, (h, top, bot, n_top, n_bot, _) in enumerate(_channel_tallies(stack, n_photons, seed, progress, windows)):
+    for c, (h, top, bot, _, _, _) in enumerate(_channel_tallies(stack, n_photons, seed, progress, windows)):
+        n_top, n_bot = h.count_top0, h.count_bot0
         if what == "T":
             out[c] = _bins_to_values(bot, h.r_edges_mm, r, n_bot) / h.w_launch
         elif what == "R":

@@ -416,7 +416,7 @@ def _check_view(view_deg, cone_deg) -> tuple[float, float]:
 
 
 def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float = 0.0, model: str = "auto",
-             tolerance: float = DEFAULT_TOLERANCE, packets: int | None = None) -> np.ndarray:  # fmt: skip
+             tolerance: float = DEFAULT_TOLERANCE, packets: int | None = None, seed: int = 0) -> np.ndarray:  # fmt: skip
     """Q(r) = pi L(r) / P: pi times the radiance towards a camera, per unit power *incident* on the sample, (3, n), mm^-2.
 
     This is the quantity :mod:`layerlux.acquire` measures.  The Fresnel loss
@@ -432,7 +432,7 @@ def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float 
     has no effect there).  ``packets``: Monte Carlo packets per channel where
     the layered Monte Carlo serves (default
     :data:`layerlux.profiles.layered_mc.DEFAULT_PACKETS`; its noise falls as
-    1 / sqrt(packets)).
+    1 / sqrt(packets)) and ``seed`` its seed.
     """
     _check_model(model, tolerance)
     if packets is not None and (isinstance(packets, bool) or not isinstance(packets, (int, np.integer)) or packets < 1000):
@@ -449,7 +449,8 @@ def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float 
 
         single = _top_single(ex[1], lambda sa, ssp, eta, g, d: _exact.single(sa, ssp, eta, g, r, view_deg, cone_deg, d))
         n = layered_mc.DEFAULT_PACKETS if packets is None else int(packets)
-        return layered_mc.profiles(ex[1], r, what="Q", view_deg=view_deg, cone_deg=cone_deg, n_photons=n) + single
+        return layered_mc.profiles(ex[1], r, what="Q", view_deg=view_deg, cone_deg=cone_deg, n_photons=n,
+                                   seed=int(seed)) + single  # fmt: skip
     _, layer, eta = ex
     return _tables_radiance(layer, eta, r, view_deg, cone_deg)
 

@@ -31,8 +31,9 @@ def _bins(r_max=12.0, pitch=0.05):
     return e[:-1], e[1:]
 
 
-def synthetic_profile(stack, *, noise=0.005, floor=1e-6, seed=RNG_SEED, beam_radius=0.15, absolute=True, factor=1.0):
-    """A RadialProfile predicted by the default forward model, with seeded Gaussian noise.
+def synthetic_profile(stack, *, noise=0.005, floor=1e-6, seed=RNG_SEED, beam_radius=0.15, absolute=True, factor=1.0,
+                      model="auto"):  # fmt: skip
+    """A RadialProfile predicted by the forward model (default: the fit's own), with seeded Gaussian noise.
 
     ``noise``: relative error of each bin; ``floor``: an absolute error of that
     fraction of the channel's peak (a camera's dynamic range).
@@ -40,7 +41,7 @@ def synthetic_profile(stack, *, noise=0.005, floor=1e-6, seed=RNG_SEED, beam_rad
     lo, hi = _bins()
     br = np.linspace(0.01, 0.6, 60)
     beam = np.tile(2 / (np.pi * beam_radius**2) * np.exp(-2 * br**2 / beam_radius**2), (3, 1))
-    fm = ForwardModel(lo, hi, beam_r_mm=br, beam=beam, r_min_mm=2e-4, layer_model="diffusion")  # the fit's default
+    fm = ForwardModel(lo, hi, beam_r_mm=br, beam=beam, r_min_mm=2e-4, layer_model="diffusion", model=model)
     M = fm.predict(stack) * factor
     err = noise * M + floor * M.max(axis=1, keepdims=True)
     rng = np.random.default_rng(seed)
@@ -179,20 +180,39 @@ def test_fitted_index():
 
 
 def test_layer_thickness_over_a_known_substrate():
+    # the diffusion model fitted to its own profile: deterministic, so the thickness comes back to 1%
+    truth = LayerStack((Layer([0.01, 0.01, 0.01], [3.0, 3.0, 3.0], 1.4, 0.4, name="coat"), preset_layer("skin1").replace(eta=1.4)))
+    prof = synthetic_profile(truth, noise=0.01, model="diffusion")
+    tmpl = LayerStack((Layer(0.01, 3.0, 1.4, 1.0, name="coat"), truth.layers[1]))
+    res = quiet_fit(prof, tmpl, free=["thickness"], bounds={"thickness": (0.02, 5.0)}, model="diffusion")
+    assert res.success
+    assert res.value("layers[0].thickness") == pytest.approx(0.4, rel=0.01)
+
+
+def test_layered_exact_fit_recovers_the_thickness_and_counts_its_own_noise():
+    """The default (exact) model of a coat over a base: its Monte Carlo noise is measured and in the error bars.
+
+    The profile is the layered model's own at the truth (seed 0); the fit reaches other thicknesses from
+    histories centred elsewhere (its start, 1 mm), another noise realisation, so the thickness comes back within
+    the model's noise, not exactly, and the error bar says so."""
     truth = LayerStack((Layer([0.01, 0.01, 0.01], [3.0, 3.0, 3.0], 1.4, 0.4, name="coat"), preset_layer("skin1").replace(eta=1.4)))
     prof = synthetic_profile(truth, noise=0.01)
     tmpl = LayerStack((Layer(0.01, 3.0, 1.4, 1.0, name="coat"), truth.layers[1]))
-    res = quiet_fit(prof, tmpl, free=["thickness"], bounds={"thickness": (0.02, 5.0)})
-    assert res.success
-    assert res.value("layers[0].thickness") == pytest.approx(0.4, rel=0.01)
+    res = quiet_fit(prof, tmpl, free=["thickness", "0.sigma_s_prime:shared"], bounds={"thickness": (0.02, 5.0)})
+    assert res.radiance_model == "exact" and "Monte Carlo" in res.provenance["forward_model"]
+    assert "layered Monte Carlo's own noise" in res.model_noise
+    assert res.status == "converged", res.message
+    d, s = res.value("layers[0].thickness"), res.error("layers[0].thickness")
+    assert d == pytest.approx(0.4, rel=0.05) and abs(d - 0.4) <= 4.0 * s
+    assert [st.algorithm for _, st in res.stages] == ["LM"] * len(res.stages)
 
 
 def test_extended_source_on_a_thin_top_layer_warns():
     # the beam-integrated source exists for a half-space top layer only: asked for under a 0.4 mm
     # coat, the fit says that it uses the point source, and the result is the point source's
     truth = LayerStack((Layer([0.01, 0.01, 0.01], [3.0, 3.0, 3.0], 1.4, 0.4, name="coat"), preset_layer("skin1").replace(eta=1.4)))
-    prof = synthetic_profile(truth, noise=0.01)
-    kw = dict(free=["thickness"], bounds={"thickness": (0.02, 5.0)}, global_algorithm="none")
+    prof = synthetic_profile(truth, noise=0.01, model="diffusion")
+    kw = dict(free=["thickness"], bounds={"thickness": (0.02, 5.0)}, global_algorithm="none", model="diffusion")
     with pytest.warns(FitWarning, match="point source is used"):
         ext = fit_profile(prof, truth, source="extended", **kw)
     point = quiet_fit(prof, truth, **kw)

@@ -211,3 +211,38 @@ def test_one_channel_prediction_is_that_row_of_the_full_one(with_beam):
     for c in range(3):
         one = fm.predict(stack, channels=(c,))
         np.testing.assert_allclose(one[c], full[c], rtol=1e-12, atol=0.0)
+
+
+def test_a_beam_measured_as_ring_means_is_rebuilt_continuous():
+    """Ring means of a Gaussian (closed form) -> ring_means_to_profile: its ring means are the measured ones, its
+    values follow the Gaussian, and its second moment is the Gaussian's w^2 / 2 (ring-constant: too wide)."""
+    from layerlux.fit.forward import ring_means_to_profile
+
+    w = 0.15
+    edges = np.concatenate([[0.0], 0.075 + 0.05 * np.arange(12)])
+
+    def prim(r):  # int_0^r exp(-2 r'^2 / w^2) r' dr'
+        return 0.25 * w * w * (1.0 - np.exp(-2.0 * r * r / (w * w)))
+
+    means = np.diff(prim(edges)) / (0.5 * np.diff(edges**2))
+    r, b, e = ring_means_to_profile(edges, np.vstack([means] * 3))
+    area = np.pi * np.diff(e**2)
+    ring = np.repeat(np.arange(edges.size - 1), r.size // (edges.size - 1))
+    got = np.bincount(ring, area * b[0]) / np.bincount(ring, area)
+    assert np.allclose(got, means, rtol=2e-3, atol=1e-6 * means[0])
+    g = np.exp(-2.0 * r * r / (w * w))
+    big = g > 0.05
+    # ln of a Gaussian is linear in r^2, which is the rebuild's form: it returns the Gaussian itself (the
+    # passes stop short of exactly so, measured 5e-4)
+    assert np.max(np.abs(b[0][big] / g[big] - 1)) < 0.005
+    m2 = np.sum(area * b[0] * r * r) / np.sum(area * b[0])
+    assert m2 == pytest.approx(w * w / 2, rel=0.002)
+    # a flat-topped beam (not of that form): its ring means still come back, nothing negative
+    flat = np.where(0.5 * (edges[1:] + edges[:-1]) < 0.2, 1.0, 1e-3)
+    r2, b2, e2 = ring_means_to_profile(edges, np.vstack([flat] * 3))
+    back = np.bincount(ring, area * b2[0]) / np.bincount(ring, area)
+    assert np.all(b2 >= 0) and np.allclose(back, flat, rtol=0.02)
+    # the same rings taken as constant: the second moment 7.6% too large
+    c = 0.5 * (edges[1:] + edges[:-1])
+    m2_flat = np.sum(np.diff(edges**2) * means * 0.5 * (edges[1:] ** 2 + edges[:-1] ** 2)) / np.sum(np.diff(edges**2) * means)
+    assert m2_flat > 1.05 * w * w / 2 and c.size == 12

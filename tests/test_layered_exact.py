@@ -134,9 +134,10 @@ def test_what_serves_what():
     translucent = LayerStack((Layer(0.01, 1.0, 1.4, 0.5), Layer(0.0, 1.0, 1.3, math.inf)))
     assert models_used(translucent)[0][0].startswith("diffusion (a semi-infinite bottom layer without absorption")
     assert models_used(_coat_over_base(), "diffusion") == [["diffusion"] * 3] * 2
-    # the fit's "auto" keeps diffusion for a layered stack (a Monte Carlo per thickness trial), and says so
+    # the fit's "auto" takes the layered Monte Carlo too (thicknesses and coefficients are reweightings)
     fm = ForwardModel(np.array([0.0, 0.5]), np.array([0.5, 1.0]))
-    assert fm.served_by(_coat_over_base()).startswith("diffusion (auto:")
+    assert fm.served_by(_coat_over_base()) == "exact (Monte Carlo)"
+    assert ForwardModel(np.array([0.0]), np.array([0.5]), model="diffusion").served_by(_coat_over_base()) == "diffusion"
     assert ForwardModel(np.array([0.0]), np.array([0.5]), model="exact").is_exact(_coat_over_base())
     with pytest.raises(ValueError, match="n_photons must be an integer >= 1000"):
         layered_mc.simulate_histories(_coat_over_base(), 0, 10)
@@ -153,8 +154,10 @@ def test_the_compiled_reweighting_is_the_reference_arithmetic():
         w = h.w0 * h.ratio(ss, st, lam)
         top, bot, n_top, n_bot = h.tallies(w, h.placement(lam))
         got = h.reweighed(ss, st, lam, [(mu_lo, 1.0)])
-        assert np.allclose(got[0][:, :layered_mc.N_MOMENTS], top, rtol=1e-12, atol=0)
-        assert np.allclose(got[2], n_top, rtol=1e-12)
+        # rounding: an exit on a bin edge can give 1e-16 of its weight to either neighbour
+        assert np.allclose(got[0][:, :layered_mc.N_MOMENTS], top, rtol=1e-12, atol=1e-14 * float(top.max()))
+        live = top[:, 0] > 1e-12 * float(top[:, 0].max())
+        assert np.allclose(got[2][live], n_top[live], rtol=1e-12)
         assert got[4] == pytest.approx(h.relative_ess(w), rel=1e-12)
         # the window column counts the exits inside the 15-degree cone, as a direct sum would
         keep = (h.side == 0) & ~h.simple & (h.mu >= mu_lo)

@@ -65,10 +65,12 @@ def register(sub) -> None:
                    help="the core's model of finite layers (default diffusion: the multipole; see fit_profile)")
     p.add_argument("--source", choices=SOURCES, default="point",
                    help="diffusion source of a half-space: the core's point dipole, or the beam-integrated 'extended' source")
-    p.add_argument("--global", dest="global_algorithm", choices=sorted(GLOBAL_ALGORITHMS), default="mlsl",
-                   help="nlopt global stage (default mlsl: MLSL on a low-discrepancy sequence, BOBYQA searches)")
-    p.add_argument("--local", dest="local_algorithm", choices=sorted(LOCAL_ALGORITHMS), default="bobyqa",
-                   help="nlopt local stage (default bobyqa)")
+    p.add_argument("--global", dest="global_algorithm", choices=sorted(GLOBAL_ALGORITHMS), default=None,
+                   help="nlopt global stage (default mlsl: MLSL on a low-discrepancy sequence, BOBYQA searches; none "
+                        "for a layered template under the exact model, whose local stage starts at the template)")
+    p.add_argument("--local", dest="local_algorithm", choices=sorted(LOCAL_ALGORITHMS), default=None,
+                   help="local stage (default bobyqa; lm, Levenberg-Marquardt, for a layered template under the exact "
+                        "model)")
     p.add_argument("--r-min", type=float, metavar="MM", help="leave out bins closer to the beam than this")
     p.add_argument("--r-max", type=float, metavar="MM", help="leave out bins farther than this")
     p.add_argument("--r-min-mfp", type=float, default=None, metavar="K",
