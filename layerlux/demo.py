@@ -32,27 +32,18 @@ one-line ValueError before any work is done.
 The fit (see :data:`FIT_OPTIONS`).  Free: the coat's sigma_a and sigma_s'
 (one value for all channels), its thickness, and the base's sigma_a and
 sigma_s' per channel (9 parameters); both indices are given (1.5 and 1.4,
-as recorded with the sample).  The forward model is the profiles core's
-default layer model ("auto": the two-flux thin-layer model blended into the
-multipole below 10 mean free paths) with the Kienle-Patterson radiance model,
-and every bin is fitted, those near the beam included (``r_min_mfp=None``).
-On this capture no diffusion forward model recovers the parameters well:
-at the *true* stack the fit's forward models miss the Monte Carlo data by
-20% to a factor of 4 (the mean over the bins beyond 0.4 mm, depending on the
-model and the channel), because the coat is under one transport mean free
-path thick and the blue channel of the base has a reduced albedo of 0.67.  The choice was made by trying the fit's models on
-this capture.  "auto" + "kp" reproduced the measured appearance best (total
-diffuse reflectance within about 5% of the truth in every channel, against
-10-60% for the fit's default multipole + exitance), and it is the model the
-renderer draws profiles with, so the pictures are consistent with the fit.
-The window of the fit's default (``r_min_mfp=1``) leaves the coat's own
-light, which emerges within a mean free path of the beam, out of the fit;
-the coat is then unconstrained and the optimiser can slide to a very thin,
-strongly scattering film whose total reflectance is twice the truth (which
-of the two minima it found once depended on the memory layout of the
-profile's arrays; :class:`~layerlux.acquire.RadialProfile` now always
-stores C order).  The fitted parameters are biased all the same, and the
-summary says by how much.
+as recorded with the sample).  The forward model is the fit's default, the
+exact one: the layered Monte Carlo histories, reweighted to each trial's
+coefficients and rescaled to its thickness, with the top layer's single
+scattering in closed form, and every bin is fitted, those near the beam
+included.  The fit has no global stage for such a stack (its trials would
+be fresh simulations): its Levenberg-Marquardt stage starts from the
+generic template of :func:`fit_template`, in rounds on histories centred at
+each round's start, and the model's own Monte Carlo noise is in its error
+bars.  Diffusion (``model="diffusion"``), which this demo used before, misses
+the capture at the true stack by 20% to a factor of 4 (the coat is under one
+transport mean free path thick, the base's blue channel has a reduced albedo
+of 0.67) and returned coefficients tens of percent wrong.
 """
 
 from __future__ import annotations
@@ -90,8 +81,8 @@ QUICK = dict(
     global_evaluations=60,
     local_evaluations=300,
 )
-#: the forward model and window of the fit (see the module notes)
-FIT_OPTIONS = dict(layer_model="auto", radiance_model="kp", r_min_mfp=None, seed=0)
+#: the forward model and window of the fit (see the module notes): the fit's defaults (the exact model)
+FIT_OPTIONS = dict(r_min_mfp=None, seed=0)
 #: bounds of the coat's thickness, mm
 THICKNESS_BOUNDS = (0.01, 5.0)
 #: the two edits of the fitted material: (file stem, short title, description)
@@ -274,7 +265,8 @@ def _plot_fit(path: Path, res, rows: list[dict]) -> None:
     ax.set_yscale("log")
     ax.set_ylabel("Q = pi L / P  (mm$^{-2}$)")
     status = res.status if res.success else f"NOT accepted: {res.status}"
-    ax.set_title(f"two-layer fit ({res.layer_model} layers, {res.radiance_model} radiance): {status}, "
+    model = "exact model" if res.radiance_model == "exact" else f"{res.layer_model} layers, {res.radiance_model} radiance"
+    ax.set_title(f"two-layer fit ({model}): {status}, "
                  f"reduced chi$^2$ {res.reduced_chi2:.3g}\nx: bins left out of the fit", fontsize=9)  # fmt: skip
     ax.legend(fontsize=7, ncol=2)
     ax.grid(True, which="both", alpha=0.25)
@@ -561,8 +553,7 @@ def _run_stages(stage, out, opts, files_in, truth, capture, mesh, mesh_notes, ca
         files["layered_plot"] = out / "layered_profile.png"
         with atomic_path(files["layered_plot"]) as tmp:
             _plot_layered(tmp, prof, fitted, truth)
-        totals = {k: profiles.total_reflectance(s, model="diffusion")
-                  for k, s in {"fitted": fitted, "truth": truth, **edits}.items()}  # fmt: skip
+        totals = {k: profiles.total_reflectance(s) for k, s in {"fitted": fitted, "truth": truth, **edits}.items()}
     _collect(caught, notes, "layered profile")
     clock.done("wrote layered_profile.png, " + ", ".join(f"material_{k}.json" for k in edits))
 
@@ -729,7 +720,7 @@ def summary_markdown(result: dict) -> str:
         "",
         f"Template: coat sigma_a and sigma_s' (one value for all channels) and thickness, base sigma_a and sigma_s' per "
         f"channel free; indices given (coat {truth.layers[0].eta:g}, base {truth.layers[1].eta:g}). Forward model: "
-        f"`layer_model={res.layer_model}`, `radiance_model={res.radiance_model}`, every bin with a signal-to-noise "
+        f"{res.provenance.get('forward_model', res.radiance_model)}; every bin with a signal-to-noise "
         "ratio of 3 or more fitted, the ones near the beam included (`r_min_mfp=None`). "
         f"Fit {'converged (' + res.message + ')' if res.success else '**not accepted** (' + res.message + ')'}; reduced chi^2 "
         f"{res.reduced_chi2:.3g} on {res.dof} degrees of freedom"
@@ -746,12 +737,12 @@ def summary_markdown(result: dict) -> str:
     lines += [
         "",
         f"{n2} of {len(rows)} parameters are within 2 sigma of the truth; the median relative error is "
-        f"{100 * med:.0f}%; fitted / truth: {_factors(rows)}. The error bars are statistical (photon noise, inflated "
-        "by the misfit) and do not cover the forward model's own error, which dominates here: the coat is under one "
-        "transport mean free path thick and the base's blue channel has a reduced albedo of 0.67, where diffusion "
-        "theory is poor, and the coat's thickness and coefficients trade off against the base's. Compare the "
-        "appearance, the total diffuse reflectance of each stack (diffusion, the fit's model; the renders below use the "
-        "exact model, the renderer's default):",
+        f"{100 * med:.0f}%; fitted / truth: {_factors(rows)}. The error bars are statistical: the capture's noise "
+        "(camera and its Monte Carlo appearance)"
+        + (f" and {res.model_noise}" if res.model_noise else "")
+        + (", scaled by the square root of the reduced chi^2" if res.covariance_scaled else "")
+        + "; they do not cover a bias of the model (the layered model's near-beam smoothing is measured at a few % "
+        "there). Compare the appearance, the total diffuse reflectance of each stack (the exact model):",
         "",
         "| stack | R | G | B |",
         "| --- | --- | --- | --- |",

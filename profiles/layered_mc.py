@@ -82,7 +82,7 @@ import math
 import os
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numba
@@ -200,6 +200,20 @@ def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_th
                 else:
                     break
     return k
+
+
+#: effective exits (at the run's own coefficients) below which a bin counts as empty: a bin whose few exits carry
+#: next to no weight would otherwise be a point at ln(almost nothing) in the log profile, which jumps as soon as a
+#: rescaled thickness moves a sliver of a neighbour's weight into it (measured: Q at 0.01 mm x12 for a 1e-6 change)
+MIN_BIN_COUNT = 3.0
+
+
+def _effective(idx: np.ndarray, w: np.ndarray, B: int) -> np.ndarray:
+    """(sum w)^2 / sum w^2 per bin, (B,)."""
+    s1 = np.bincount(idx, w, minlength=B)
+    s2 = np.bincount(idx, w * w, minlength=B)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(s2 > 0, s1 * s1 / s2, 0.0)
 
 
 @numba.njit(cache=True)
@@ -334,6 +348,17 @@ class Histories:
     #: thicknesses it is reweighted to (a decision by the reweighted counts would jump where one crosses a threshold)
     count_top0: np.ndarray | None = None
     count_bot0: np.ndarray | None = None
+    #: per camera window (mu_lo, mu_hi): which bins hold exits inside it at the simulated coefficients
+    window_bins0: dict = field(default_factory=dict)
+
+    def window_presence(self, window: tuple[float, float]) -> np.ndarray:
+        """(B,) bool: the bins in which the run itself has at least :data:`MIN_BIN_COUNT` effective exits inside
+        ``window`` (computed once per window)."""
+        key = (float(window[0]), float(window[1]))
+        if key not in self.window_bins0:
+            sel = (self.side == 0) & ~self.simple & (self.mu >= key[0]) & (self.mu <= key[1])
+            self.window_bins0[key] = _effective(self.bin_index[sel], self.w0[sel], self.r_edges_mm.size - 1) >= MIN_BIN_COUNT
+        return self.window_bins0[key]
 
     def scale_of(self, thickness: np.ndarray) -> np.ndarray:
         """Per layer, the factor lambda = d / d0 that maps these histories onto thicknesses d (1 for a half-space)."""
@@ -832,8 +857,11 @@ def _smooth_windows(m, n, t, y, ok, area, need, half_width):
     return out
 
 
-def _bins_to_values(mass: np.ndarray, edges: np.ndarray, r: np.ndarray, count: np.ndarray | None = None) -> np.ndarray:
-    """Density per unit area (mm^-2) at radii r from the masses of the radial bins (B,), smoothed by their counts."""
+def _bins_to_values(mass: np.ndarray, edges: np.ndarray, r: np.ndarray, count: np.ndarray | None = None,
+                    fill_gaps: bool = False) -> np.ndarray:  # fmt: skip
+    """Density per unit area (mm^-2) at radii r from the masses of the radial bins (B,), smoothed by their counts.
+
+    ``fill_gaps``: interpolate across empty bins inside the profile instead of through ln 0."""
     from .exact import _bins_to_points, _interp_log, _low_slope
 
     dln = math.log(edges[2] / edges[1])
@@ -841,6 +869,16 @@ def _bins_to_values(mass: np.ndarray, edges: np.ndarray, r: np.ndarray, count: n
         mass = _smooth(mass, count, edges)
     t, y = _bins_to_points(mass[None, :], edges, dln)
     y = y[0]
+    # interpolate across an empty bin inside the profile (near the beam, where a bin can hold no exit) rather than
+    # through ln 0; below the first and beyond the last held bin the profile is extended as before
+    held = np.nonzero(np.isfinite(y))[0]
+    if fill_gaps and held.size >= 2:
+        inner = np.zeros(y.size, bool)
+        inner[held[0]:held[-1] + 1] = True
+        gap = inner & ~np.isfinite(y)
+        if np.any(gap):
+            y = y.copy()
+            y[gap] = np.interp(t[gap], t[held], y[held])
     slope = _low_slope(t, y)
     lr = np.log(np.maximum(r, 1e-3 * edges[1]))
     out = np.exp(_interp_log(t, y, lr, float(np.clip(slope, -1.5, 0.0))))
@@ -863,6 +901,12 @@ def profiles(stack: LayerStack, r_mm: np.ndarray, *, what: str, view_deg: float 
     windows = [camera_window(view_deg, cone_deg)] if what == "Q" else []
     for c, (h, top, bot, _, _, _) in enumerate(_channel_tallies(stack, n_photons, seed, progress, windows)):
         n_top, n_bot = h.count_top0, h.count_bot0
+        if what == "Q":
+            # a bin the run left (nearly) empty stays empty: exits moved by a rescaled thickness pass a share of
+            # their weight into it that grows from zero, and a log profile that gained a point at ln(that share)
+            # would jump (what a fit's derivatives see; the flux profiles R and T keep every bin, as the renderer's
+            # stored references were made)
+            top = np.where(n_top[:, None] >= MIN_BIN_COUNT, top, 0.0)
         if what == "T":
             out[c] = _bins_to_values(bot, h.r_edges_mm, r, n_bot) / h.w_launch
         elif what == "R":
@@ -870,8 +914,9 @@ def profiles(stack: LayerStack, r_mm: np.ndarray, *, what: str, view_deg: float 
         else:
             lo, hi = windows[0]
             # pi L averaged over the window with the weight cos(theta) dOmega: mass / (area pi (sin^2 hi - sin^2 lo)) x pi
-            projected = top[:, N_MOMENTS] / (hi * hi - lo * lo)
-            out[c] = _bins_to_values(_smoothed_factor(top, None, n_top, projected), h.r_edges_mm, r, n_top)
+            projected = np.where(h.window_presence(windows[0]), top[:, N_MOMENTS], 0.0) / (hi * hi - lo * lo)
+            out[c] = _bins_to_values(_smoothed_factor(top, None, n_top, projected), h.r_edges_mm, r, n_top,
+                                     fill_gaps=True)  # fmt: skip
     return out
 
 
