@@ -59,9 +59,10 @@ _WINDOW_PASSES = 4
 #: the default global stage of a stack the layered Monte Carlo serves: none.  A global search's trials lie far
 #: from one another, so nearly every one is a fresh simulation (0.3-10 s per channel, more where a trial's walks
 #: are long: a base of sigma_a 1e-5 mm^-1 takes ~2500 events a packet); CRS2 at 3e4 packets did not finish the
-#: demo's coated sample in 15 minutes.  Its local stage from a generic template (coat 0.5 mm, 0.01 / 1 mm^-1,
-#: base 0.1 / 1) reached the truth's basin (coat sigma_s' +1.9%, thickness +2.4%) in 368 evaluations and 3
-#: simulations; diffusion's optimum as the start led to another basin (reduced chi^2 74)
+#: demo's coated sample in 15 minutes.  A local stage from a generic template (coat 0.5 mm, 0.01 / 1 mm^-1,
+#: base 0.1 / 1) reached the truth's basin there (BOBYQA on an earlier state of the model: coat sigma_s' +1.9%,
+#: thickness +2.4%, 368 evaluations); diffusion's optimum as the start led to another basin (reduced chi^2 74).
+#: Without a global stage the result depends on the start (benchmarks/reports/fit_layered_exact.md)
 LAYERED_GLOBAL = "none"
 #: ... and its local stage: Levenberg-Marquardt (a few Jacobians where BOBYQA took 2435 evaluations in 9 dimensions)
 LAYERED_LOCAL = "lm"
