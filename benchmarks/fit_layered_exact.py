@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(HERE / "reports" / "fit_layered_exact.md"))
     ap.add_argument("--cases", default=None, help="comma-separated case numbers (default all)")
     args = ap.parse_args(argv)
-    cache = Path(args.cases and args.cache or args.cache)
+    cache = Path(args.cache)
     cases = _cases()
     pick = range(len(cases)) if not args.cases else [int(x) for x in args.cases.split(",")]
     t_all = time.time()

@@ -218,7 +218,7 @@ def _effective(idx: np.ndarray, w: np.ndarray, B: int) -> np.ndarray:
 
 @numba.njit(cache=True)
 def _reweigh_kernel(side, simple, bin_index, r_mm, rho, n, length, w0, mu, sigma_s0, sigma_t0, sigma_s, sigma_t,
-                    lam, scaled, dln, n_bins, n_photons, win_lo, win_hi, top, s2_top, bot, s2_bot):  # fmt: skip
+                    lam, dln, n_bins, n_photons, win_lo, win_hi, top, s2_top, bot, s2_bot):  # fmt: skip
     """One pass over the exits: the weight ratio at (sigma_s, sigma_t, lam), where each exit lands, the tallies.
 
     Fills ``top`` (B, M + K) with the mass per moment of mu (M = N_MOMENTS) and,
@@ -418,7 +418,6 @@ class Histories:
         B = self.r_edges_mm.size - 1
         win = np.array([w for w in windows], float).reshape(-1, 2)
         lam = np.ones(self.sigma_s0.size) if scale is None else np.asarray(scale, float)
-        scaled = bool(np.any(lam != 1.0))
         dln = math.log(self.r_edges_mm[2] / self.r_edges_mm[1])
         top = np.zeros((B, N_MOMENTS + win.shape[0]))
         s2t = np.zeros(B)
@@ -426,7 +425,7 @@ class Histories:
         s2b = np.zeros(B)
         sw, sw2, s0, s02 = _reweigh_kernel(self.side, self.simple, self.bin_index, self.r_mm, self.rho_mm, self.n,
                                            self.length_mm, self.w0, self.mu, self.sigma_s0, self.sigma_t0,
-                                           np.asarray(sigma_s, float), np.asarray(sigma_t, float), lam, scaled, dln, B,
+                                           np.asarray(sigma_s, float), np.asarray(sigma_t, float), lam, dln, B,
                                            float(self.n_photons), np.ascontiguousarray(win[:, 0]),
                                            np.ascontiguousarray(win[:, 1]), top, s2t, bot, s2b)  # fmt: skip
         ess = (sw * sw / sw2) / (s0 * s0 / s02) if sw2 > 0 and s02 > 0 else 0.0
@@ -508,7 +507,7 @@ def _compile() -> None:
     o = np.ones(1)
     _reweigh_kernel(np.zeros(E, np.int8), np.zeros(E, np.bool_), np.zeros(E, np.int64), np.ones(E),
                     np.zeros((E, 1, 2)), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros(E),
-                    np.ones(E), o, o, o, o, o, True, 0.1, 3, 1.0, np.zeros(1), o, np.zeros((3, N_MOMENTS + 1)),
+                    np.ones(E), o, o, o, o, o, 0.1, 3, 1.0, np.zeros(1), o, np.zeros((3, N_MOMENTS + 1)),
                     np.zeros(3), np.zeros(3), np.zeros(3))  # fmt: skip
     _COMPILED = True
 
@@ -614,8 +613,8 @@ class _Cache:
         An optimiser needs a smooth objective: every fresh simulation is a new
         noise realisation, a jump in the cost that can stop a trust-region
         method short of the optimum.  A fit therefore centres the histories at
-        its current point (:meth:`recentre`), optimises with them pinned, and
-        centres them again at the result until it stops moving.
+        its current point (clears the cache and evaluates there), optimises with
+        them pinned, and centres them again at the result until it stops moving.
         """
         old = self._min_ess
         self._min_ess = float(min_ess)
@@ -623,24 +622,6 @@ class _Cache:
             yield self
         finally:
             self._min_ess = old
-
-    def recentre(self, stack: LayerStack, n_photons: int = DEFAULT_PACKETS, seed: int = 0, progress=None) -> None:
-        """Simulate every distinct channel of ``stack`` afresh and keep only those runs for its structure."""
-        stack = as_stack(stack)
-        key = (_structure(stack), int(n_photons), int(seed))
-        runs = []
-        seen = set()
-        for c in range(3):
-            ss, st = _coefficients(stack, c)
-            if (tuple(ss), tuple(st)) in seen:
-                continue
-            seen.add((tuple(ss), tuple(st)))
-            runs.append(simulate_histories(stack, c, n_photons, seed=seed, progress=progress))
-            self.simulations += 1
-        self._store[key] = runs
-        self._store.move_to_end(key)
-        while len(self._store) > _CACHE_GEOMETRIES:
-            self._store.popitem(last=False)
 
     def tallies(self, stack: LayerStack, c: int, n_photons: int, seed: int, progress=None, windows=()):
         """(histories, top, bottom, their effective counts, relative ESS) at the stack's channel-c coefficients and
