@@ -6,8 +6,9 @@ g given, as a capture records them), 1e6 Monte Carlo packets per channel
 ``layerlux.profiles.montecarlo`` (a kernel separate from the fit's layered
 histories), the synthetic camera's 15-degree exit bin and its noise, then
 ``acquire``; fitted with the defaults of ``fit_profile`` (model "auto": the
-layered Monte Carlo histories, reweighted and rescaled, with no global stage)
-from one generic template for every case (coat sigma_a 0.01, sigma_s' 1
+layered Monte Carlo histories, reweighted and rescaled, with short rounds
+from several coat thicknesses as the global stage, ending on the mean of
+MC_SEEDS seeds' models) from one generic template for every case (coat sigma_a 0.01, sigma_s' 1
 mm^-1, 0.5 mm; base sigma_a 0.1, sigma_s' 1 mm^-1), the coat's coefficients
 one value for all channels or per channel, its thickness, and the base's
 coefficients per channel free.  Reports per parameter the error against the
@@ -37,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine  # noqa: E402
 from fit_accuracy import acquire, fit, mc_appearance, setup_for  # noqa: E402
 
+from layerlux.fit.driver import LAYERED_GLOBAL, LAYERED_STARTS, MC_SEEDS  # noqa: E402
 from layerlux.profiles import Layer, LayerStack, layered_mc  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -140,8 +142,10 @@ def main(argv=None) -> int:
             f"| fit time <= {TARGETS['time_s']:.0f} s | {', '.join(f'{t:.0f}' for t in tally['times'])} s | "
             f"{'yes' if tally['times'] and max(tally['times']) <= TARGETS['time_s'] else 'no'} |",
             f"| status | {', '.join(tally['status'])} | |", "",
-            "Each fit starts from the same generic template; none has a global stage (see fit/driver.py, "
-            "LAYERED_GLOBAL).", ""]  # fmt: skip
+            "Each fit starts from the same generic template, with the fit's default global stage "
+            f"({LAYERED_GLOBAL!r}: short rounds from {', '.join(f'{f:g}' for f in LAYERED_STARTS)} x the template's "
+            f"coat thickness; fit/driver.py); each ends on the mean of {MC_SEEDS} seeds' models (MC_SEEDS), and "
+            "the error bars include what that mean's noise moves the fitted values by.", ""]  # fmt: skip
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(head + lines) + "\n")

@@ -18,9 +18,15 @@ Steps:
    then (5b) drop the bins within ``r_min_mfp`` transport mean free paths of
    the beam, as the fit puts them, and refine locally until that window
    settles;
+   A template the layered Monte Carlo serves goes another way (5c): short
+   rounds from several coat thicknesses (:func:`_thickness_starts`), rounds
+   on histories centred at each round's start (:func:`_centred_rounds`), and
+   a last round on the mean of :data:`MC_SEEDS` seeds' models
+   (:func:`_seed_ensemble`);
 6. the Jacobian at the optimum gives the uncertainties and correlations
-   (:mod:`layerlux.fit.result`); warn about unconstrained parameters and
-   parameters at a bound.
+   (:mod:`layerlux.fit.result`); for a layered Monte Carlo fit they also hold
+   what the model's own noise moves the optimum by (:func:`_seed_covariance`);
+   warn about unconstrained parameters and parameters at a bound.
 
 Bad input raises ValueError naming the problem; a fit that does not
 converge returns ``success=False`` with the reason.
@@ -36,10 +42,11 @@ import numpy as np
 
 from layerlux.acquire.radial import RadialProfile
 from layerlux.profiles.layer import Layer, LayerStack
+from layerlux.profiles.layered_mc import FewEffective
 
 from .forward import RADIANCE_MODELS, SOURCES, ForwardModel
 from .objective import GLOBAL_LOG_FLOOR, MIN_SNR, Objective, select_bins
-from .optimize import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS, minimise
+from .optimize import GLOBAL_ALGORITHMS, LM_REFUSED, LOCAL_ALGORITHMS, minimise
 from .params import CHANNELS, Parameterisation, parse_free
 from .result import UNCONSTRAINED_ETA_SIGMA, UNCONSTRAINED_LOG_SIGMA, FitResult, FitWarning, covariance
 
@@ -56,23 +63,37 @@ CHI2_P_MIN = 1e-3
 _WINDOW_PASSES = 4
 
 
-#: the default global stage of a stack the layered Monte Carlo serves: none.  A global search's trials lie far
+#: the default global stage of a stack the layered Monte Carlo serves.  An nlopt global search's trials lie far
 #: from one another, so nearly every one is a fresh simulation (0.3-10 s per channel, more where a trial's walks
 #: are long: a base of sigma_a 1e-5 mm^-1 takes ~2500 events a packet); CRS2 at 3e4 packets did not finish the
 #: demo's coated sample in 15 minutes.  A local stage from a generic template (coat 0.5 mm, 0.01 / 1 mm^-1,
 #: base 0.1 / 1) reached the truth's basin there (BOBYQA on an earlier state of the model: coat sigma_s' +1.9%,
 #: thickness +2.4%, 368 evaluations); diffusion's optimum as the start led to another basin (reduced chi^2 74).
-#: Without a global stage the result depends on the start (benchmarks/reports/fit_layered_exact.md)
-LAYERED_GLOBAL = "none"
+#: Without a global stage the result depends on the start (benchmarks/reports/fit_layered_exact.md): a 0.15-mfp
+#: coat (0.05 mm) fitted from 0.5 mm ended at 0.38 mm in another basin.  The default is therefore a multi-start
+#: over the one coordinate that selects the basin, the coat's thickness (its optical depth):
+LAYERED_GLOBAL = "starts"
+#: ... which starts the top free thickness at these multiples of the template's (clipped to its bounds), runs a
+#: short round (STARTS_JACOBIANS Levenberg-Marquardt Jacobians) from each, and goes on from the lowest chi^2
+LAYERED_STARTS = (0.25, 1.0, 4.0)
+STARTS_JACOBIANS = 6
+#: the tag of a start's stages (their budget is short by design: they do not count towards "converged")
+_START_TAG = " (start: thickness x"
 #: ... and its local stage: Levenberg-Marquardt (a few Jacobians where BOBYQA took 2435 evaluations in 9 dimensions)
 LAYERED_LOCAL = "lm"
 #: rounds of a layered Monte Carlo fit's local stage (see _centred_rounds), the relative effective sample size
-#: down to which a round reweights its pinned histories, the move in every coordinate below which rounds stop, and
-#: the first trust region of the rounds after the first (unit-cube coordinates; the first round's is 0.05)
-MC_ROUNDS, MC_PINNED_ESS, MC_ROUND_TOL, MC_ROUND_STEP = 4, 0.05, 0.01, 0.005
-#: extra seeds of the layered Monte Carlo that measure its noise at the optimum (with seed 0, two samples a bin,
-#: whose variance the running mean below pools over 7 bins)
-MODEL_NOISE_SEEDS = (1,)
+#: down to which a round reweights its pinned histories (beyond it a point is outside the round's trust region:
+#: at 0.05 a fit found the reweighting's errors, reduced chi^2 0.58 on its histories and 4.9 on fresh ones at the
+#: same point), the move in every coordinate below which rounds stop, and the first trust region of the rounds
+#: after the first (unit-cube coordinates; the first round's is 0.05)
+MC_ROUNDS, MC_PINNED_ESS, MC_ROUND_TOL, MC_ROUND_STEP = 8, 0.3, 0.01, 0.005
+#: independent Monte Carlo seeds of a layered fit (see _seed_ensemble): its last round fits the mean of their
+#: models, and what the mean's noise moves the result by is in the error bars (_seed_covariance).  One
+#: seed's noise moves a fit far beyond its chi^2 error bars: on a coat of 0.9 transport mean free paths
+#: (benchmarks/fit_layered_exact.py, case 1), seed 0 fitted its thickness 5.8% low, seed 5 60% low, each with a
+#: 3% error bar, because the histories' noise is smooth along r (a fit follows it) and is shared by the data bins
+#: one Monte Carlo bin feeds (so it is not the independent per-bin noise chi^2 assumes)
+MC_SEEDS = 4
 #: half-width, in bins, of the running mean that smooths the measured model variance along r
 MODEL_NOISE_HALF_WIDTH = 3
 
@@ -152,6 +173,7 @@ def fit_profile(
     r_min_mm: float | None = None,
     r_max_mm: float | None = None,
     seed: int = 0,
+    mc_seeds: int | None = None,
     input_path: str | None = None,
     decouple: bool = True,
     r_min_mfp: float | None | str = "auto",
@@ -199,15 +221,22 @@ def fit_profile(
         :func:`layerlux.fit.forward.extended_source_hat`.
     global_algorithm, local_algorithm : str
         See :mod:`layerlux.fit.optimize`.  The defaults are "mlsl" and
-        "bobyqa", except for a stack the layered Monte Carlo serves: "none"
-        (the local stage starts at the template's values) and "lm"
-        (:data:`LAYERED_GLOBAL`, :data:`LAYERED_LOCAL`).
+        "bobyqa", except for a stack the layered Monte Carlo serves: "starts"
+        (short rounds from :data:`LAYERED_STARTS` multiples of the top free
+        thickness; the rest from the template) and "lm" (:data:`LAYERED_GLOBAL`,
+        :data:`LAYERED_LOCAL`); "none" starts the local stage at the template.
     global_evaluations, local_evaluations : int, optional
         Budgets per independent part (defaults there).
     min_snr, r_min_mm, r_max_mm : float
         Bin selection (:func:`layerlux.fit.objective.select_bins`).
     seed : int
         Seeds the stochastic global stages.
+    mc_seeds : int, optional
+        Independent Monte Carlo seeds of a fit the layered Monte Carlo serves
+        (default :data:`MC_SEEDS`; 1: one seed, faster, with error bars that
+        miss what the model's noise does): the last round fits the mean of
+        their models, and the fitted values' sensitivity to the noise left in
+        that mean is part of the error bars.
     input_path : str, optional
         The input file, recorded in the provenance.
     decouple : bool
@@ -242,6 +271,10 @@ def fit_profile(
         raise ValueError(f"local algorithm must be one of {sorted(LOCAL_ALGORITHMS)}, got {local_algorithm!r}")
     if scale not in ("shared", "rgb"):
         raise ValueError(f"scale must be 'shared' or 'rgb', got {scale!r}")
+    if mc_seeds is None:
+        mc_seeds = MC_SEEDS
+    if isinstance(mc_seeds, bool) or not isinstance(mc_seeds, (int, np.integer)) or not 1 <= mc_seeds <= 64:
+        raise ValueError(f"mc_seeds must be an integer from 1 to 64, got {mc_seeds!r}")
     for name in ("value", "stderr"):
         if not np.all(np.isfinite(getattr(profile, name))):
             raise ValueError(f"the profile's {name} holds NaN or infinite values")
@@ -326,6 +359,9 @@ def fit_profile(
     mc_layered = exact_model and fm.served_by(template) == "exact (Monte Carlo)"
     if global_algorithm is None:
         global_algorithm = LAYERED_GLOBAL if mc_layered else "mlsl"
+    if global_algorithm == "starts" and not mc_layered:
+        raise ValueError("global algorithm 'starts' (short rounds from several coat thicknesses) is for a layered "
+                         "template under the exact model; use mlsl, crs2, direct or none here")  # fmt: skip
     if local_algorithm is None:
         local_algorithm = LAYERED_LOCAL if mc_layered else "bobyqa"
     if r_min_mfp == "auto":
@@ -338,6 +374,11 @@ def fit_profile(
     parts = _components(param, touched) if decouple else [(list(range(param.n)), tuple(sorted(touched)))]
 
     beat = {"evals": 0, "t": time.perf_counter()}
+    # optimisations expected (the bar's denominator): a few per part; a layered Monte Carlo fit runs its starts,
+    # about half its rounds (they stop once settled) and the seeds' round
+    expected = [3.0 * len(parts)]
+    if mc_layered:
+        expected[0] = float(len(LAYERED_STARTS) * (global_algorithm == "starts") + MC_ROUNDS // 2 + (mc_seeds > 1))
 
     def heartbeat() -> None:
         """Between the parts' ends, the bar moves with the evaluations (a saturating guess at the share of this
@@ -347,9 +388,9 @@ def fit_profile(
         if now - beat["t"] >= 1.0:
             beat["t"] = now
             share = beat["evals"] / (beat["evals"] + 300.0)
-            report(min(0.95, (done[0] + 0.9 * share) / (3.0 * len(parts))))
+            report(min(0.95, (done[0] + 0.9 * share) / expected[0]))
 
-    def optimise(u, mask, glob, tag, refine_factor=None, local=True, initial_step=None):
+    def optimise(u, mask, glob, tag, refine_factor=None, local=True, initial_step=None, budget=None):
         for idx, chans in parts:
             if not idx:  # only a per-channel scale to solve for: closed form
                 continue
@@ -358,42 +399,63 @@ def fit_profile(
             base = u.copy()
             beat["evals"] = 0
 
+            # a layered Monte Carlo fit's point beyond its pinned histories' reach (FewEffective) is outside the
+            # trust region: an infinite cost, which every local stage treats as a rejected step
             def cost(v, idx=idx, base=base, obj=obj):
                 heartbeat()
                 w = base.copy()
                 w[idx] = v
-                return obj.cost(param.u_to_theta(w))
+                try:
+                    return obj.cost(param.u_to_theta(w))
+                except FewEffective:
+                    return 1e300
 
             def residual(v, idx=idx, base=base, obj=obj):
                 heartbeat()
                 w = base.copy()
                 w[idx] = v
-                return obj.residuals(param.u_to_theta(w))
+                try:
+                    return obj.residuals(param.u_to_theta(w))
+                except FewEffective:
+                    return np.full(obj.n_data, LM_REFUSED)
 
             def soft_cost(v, idx=idx, base=base, obj=soft):
                 heartbeat()
                 w = base.copy()
                 w[idx] = v
-                return obj.robust_cost(param.u_to_theta(w))
+                try:
+                    return obj.robust_cost(param.u_to_theta(w))
+                except FewEffective:
+                    return 1e300
 
             part = ("+".join(CHANNELS[c] for c in chans) if len(parts) > 1 else "all") + tag
             below = None if refine_factor is None else refine_factor * cost(u[idx])
             v, f, st = minimise(cost, u[idx], global_algorithm=glob, local_algorithm=local_algorithm,
-                                global_evaluations=global_evaluations, local_evaluations=local_evaluations, seed=seed,
+                                global_evaluations=global_evaluations,
+                                local_evaluations=local_evaluations if budget is None else budget, seed=seed,
                                 refine_below=below, global_fun=soft_cost, local_stage=local,
                                 initial_step=initial_step, residual_fun=residual)  # fmt: skip
             if below is None or f < cost(u[idx]):
                 u[idx] = v
             stages.extend((part, s) for s in st)
             done[0] += 1
-            report(min(0.95, done[0] / (3.0 * len(parts))))
+            report(min(0.95, done[0] / expected[0]))
         return u
 
     # with a window to come, the first search only finds the basin (robustly); the
     # local refinement waits for the window, which the basin's mean free path sets
     windowed = bool(r_min_mfp) and global_algorithm != "none"
+    ensemble = False
+    start_notes: list[str] = []
     if mc_layered:
+        whole = Objective(fm, param, profile, mask, channels=tuple(sorted(touched)))
+        if global_algorithm == "starts":
+            u, start_notes = _thickness_starts(u, mask, param, fm, optimise, lambda w: whole.cost(param.u_to_theta(w)))
+            global_algorithm = "none"
         u = _centred_rounds(u, mask, param, fm, optimise, global_algorithm)
+        if mc_seeds > 1:
+            u = _seed_ensemble(u, mask, param, fm, optimise, int(mc_seeds))
+            ensemble = True
     else:
         u = optimise(u, mask, global_algorithm, "", local=not windowed)
     if r_min_mfp:
@@ -412,12 +474,18 @@ def fit_profile(
                 u, mask = _settle_window(u2, mask, mask_base, param, profile, r_min_mfp, optimise, " (after the second search)")
 
     theta = param.u_to_theta(u)
-    model_sigma, model_noise = None, ""
+    model_sigma, model_noise, preds = None, "", None
     if mc_layered and fm.served_by(param.stack(theta)) == "exact (Monte Carlo)":
-        model_sigma = _model_noise(fm, param.stack(theta), mask)
+        seeds = tuple(range(max(2, int(mc_seeds))))
+        model_sigma, preds = _model_noise(fm, param.stack(theta), mask, seeds, of_mean=ensemble)
         med = float(np.median(model_sigma[mask]))
-        model_noise = (f"the layered Monte Carlo's own noise, measured at the optimum from {1 + len(MODEL_NOISE_SEEDS)} "
-                       f"seeds (median {100 * med:.2g}% a bin)")  # fmt: skip
+        if not ensemble:
+            model_noise = (f"the layered Monte Carlo's own noise, measured at the optimum from {len(seeds)} seeds "
+                           f"(median {100 * med:.2g}% a bin)")  # fmt: skip
+        else:
+            model_noise = (f"the noise of the mean of {len(seeds)} independent layered Monte Carlo models (median "
+                           f"{100 * med:.2g}% a bin), and in the error bars what that noise moves the fitted values "
+                           "by")  # fmt: skip
     full = Objective(fm, param, profile, mask, channels=tuple(sorted(touched)), model_sigma=model_sigma)
     M, log_s = full.model(theta)
     rho = full.residuals_from(M, log_s)
@@ -426,7 +494,17 @@ def fit_profile(
     dof = n_data - n_free
 
     J, labels = _jacobian(full, param, theta, M, log_s, touched)
-    C, inflated = covariance(J, chi2, dof)
+    model_part = None
+    if ensemble and preds is not None:
+        # the optimiser weighed the bins by the data's error bars alone: propagate both noises with those weights
+        # (the data's through J, the model's through _seed_covariance) instead of the per-bin sum chi^2 uses
+        data_sigma = Objective(fm, param, profile, mask, channels=tuple(sorted(touched))).sigma
+        Jd = J * (full.sigma[full._use] / data_sigma[full._use])[:, None]
+        C, inflated = covariance(Jd, chi2, dof)
+        model_part = (chi2 / dof if inflated else 1.0) * _seed_covariance(Jd, preds, full._use, data_sigma)
+        C = C + model_part
+    else:
+        C, inflated = covariance(J, chi2, dof)
     sig_theta = np.sqrt(np.diag(C)) if C.size else np.zeros(0)
     phys, units, log_coord = _physical(param, theta, log_s, touched)
     stderr = np.where(log_coord, phys * sig_theta, sig_theta)
@@ -439,7 +517,7 @@ def fit_profile(
     limit = np.where(log_coord, UNCONSTRAINED_LOG_SIGMA, UNCONSTRAINED_ETA_SIGMA)
     constrained = np.isfinite(sig_theta) & (sig_theta <= limit)
 
-    notes: list[str] = []
+    notes: list[str] = list(start_notes)
     at_bound: list[str] = []
     for k, lab in enumerate(labels):
         if not constrained[k]:
@@ -467,7 +545,7 @@ def fit_profile(
     for text in notes:
         warnings.warn(text, FitWarning, stacklevel=2)
 
-    local = [s for _, s in stages if s.algorithm in LOCAL_ALGORITHMS.values()]
+    local = [s for p, s in stages if s.algorithm in LOCAL_ALGORITHMS.values() and _START_TAG not in p]
     ok_stages = all(s.converged for s in local)
     p_value = chi2_p_value(chi2, dof)
     status, message = _status(chi2, dof, p_value, ok_stages, at_bound, stages, len(parts))
@@ -502,6 +580,9 @@ def fit_profile(
         "source": source,
         "eta_source": eta_source,
     }
+    if model_part is not None:
+        # each coordinate's 1-sigma from the model's noise alone (ln units for a log coordinate), in the total above
+        prov["mc_seeds"] = {"seeds": int(mc_seeds), "model_noise_sigma": dict(zip(labels, map(float, np.sqrt(np.diag(model_part)))))}
     report(1.0)
     return FitResult(
         stack=param.stack(theta), template=template, labels=tuple(labels), values=phys, stderr=stderr,
@@ -515,6 +596,59 @@ def fit_profile(
         layer_model=layer_model, source=source,
         view_angle_deg=float(profile.view_angle_deg), elapsed_s=time.perf_counter() - t0, provenance=prov,
     )  # fmt: skip
+
+
+def _top_thickness(param) -> int | None:
+    """The coordinate of the top-most free thickness, or None."""
+    ks = [k for k, c in enumerate(param.coords) if param.free[c.param].name == "thickness"]
+    return min(ks, key=lambda j: param.free[param.coords[j].param].layer) if ks else None
+
+
+def _thickness_starts(u, mask, param, fm, optimise, cost_of):
+    """The layered fit's global stage: a short pinned round from each of :data:`LAYERED_STARTS` multiples of the
+    top free thickness; returns (u of the lowest chi^2, notes).
+
+    The coat's optical depth decides which basin a local stage falls into
+    (how much of the light the base sees); the other coordinates are then
+    found by the local stage.  Each start simulates afresh at its point, so
+    the starts' costs have the same model noise as any two points of a fit.
+    A note says so when a start other than the best ends within
+    :data:`AMBIGUOUS_DCHI2` of it at a thickness more than 20% away: the data
+    do not choose between them.
+    """
+    from layerlux.profiles import layered_mc
+
+    k = _top_thickness(param)
+    if k is None:
+        return u, []
+    theta0 = param.u_to_theta(u)
+    lo, hi = param.theta_bounds
+    budget = STARTS_JACOBIANS * (len(theta0) + 1) + 1
+    ends = []
+    for factor in LAYERED_STARTS:
+        th = theta0.copy()
+        th[k] = float(np.clip(theta0[k] + math.log(factor), lo[k], hi[k]))
+        if any(abs(th[k] - e[2][k]) < 1e-9 for e in ends):
+            continue  # clipped onto a start already made
+        us = param.theta_to_u(th)
+        layered_mc.CACHE.clear()
+        fm.predict(param.stack(th))
+        with layered_mc.CACHE.pinned(MC_PINNED_ESS, refuse=True):
+            v = optimise(us.copy(), mask, "none", f"{_START_TAG}{factor:g})", budget=budget)
+            ends.append((cost_of(v), v, th))
+    best = min(ends, key=lambda e: e[0])
+    tb = math.exp(param.u_to_theta(best[1])[k])
+    notes = []
+    for c, v, _ in ends:
+        t = math.exp(param.u_to_theta(v)[k])
+        if v is not best[1] and c - best[0] <= AMBIGUOUS_DCHI2 and abs(t / tb - 1.0) > 0.2:
+            notes.append(f"{param.coords[k].label}: a start ended at {t:.3g} with chi^2 {c:.1f}, within "
+                         f"{AMBIGUOUS_DCHI2:g} of the best start's {best[0]:.1f} at {tb:.3g}: the data may not decide it")  # fmt: skip
+    return best[1], notes
+
+
+#: the rise of chi^2 within which another start's end counts as just as good: a 3-sigma move of one coordinate
+AMBIGUOUS_DCHI2 = 9.0
 
 
 def _centred_rounds(u, mask, param, fm, optimise, global_algorithm):
@@ -534,7 +668,7 @@ def _centred_rounds(u, mask, param, fm, optimise, global_algorithm):
         layered_mc.CACHE.clear()
         fm.predict(param.stack(param.u_to_theta(u)))  # simulates at the round's start
         before = param.u_to_theta(u)
-        with layered_mc.CACHE.pinned(MC_PINNED_ESS):
+        with layered_mc.CACHE.pinned(MC_PINNED_ESS, refuse=True):
             u = optimise(u, mask, global_algorithm if k == 0 else "none", f" (round {k + 1})",
                          initial_step=None if k == 0 else MC_ROUND_STEP)  # fmt: skip
         if np.max(np.abs(param.u_to_theta(u) - before)) <= MC_ROUND_TOL:
@@ -544,6 +678,49 @@ def _centred_rounds(u, mask, param, fm, optimise, global_algorithm):
         layered_mc.CACHE.clear()
         fm.predict(param.stack(param.u_to_theta(u)))
     return u
+
+
+def _seed_ensemble(u, mask, param, fm, optimise, k):
+    """The last round of a layered Monte Carlo fit on the mean of ``k`` independent seeds' models.
+
+    Each further seed's histories are simulated at ``u`` (seed 0's are centred
+    there by the rounds), ``fm`` is left predicting the mean of the k models
+    (so the reported model, its chi^2 and its Jacobian are the mean's), and one
+    pinned round moves ``u`` to the mean's optimum.  The mean has a k-th of one
+    seed's noise variance; :func:`_seed_covariance` puts what is left of it in
+    the error bars.
+    """
+    from layerlux.profiles import layered_mc
+
+    start = param.stack(param.u_to_theta(u))
+    try:
+        for s in range(1, k):
+            fm.seeds = (s,)
+            fm.predict(start)
+    finally:
+        fm.seeds = tuple(range(k))
+    with layered_mc.CACHE.pinned(MC_PINNED_ESS, refuse=True):
+        return optimise(u, mask, "none", f" (mean of {k} seeds)", initial_step=MC_ROUND_STEP)
+
+
+def _seed_covariance(J: np.ndarray, preds: np.ndarray, use: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """The covariance of the fitted coordinates that the noise of a mean of K Monte Carlo models leaves, (n, n).
+
+    ``J``: the Jacobian of the residuals normalised by ``sigma`` (the weights
+    the optimiser used) at the optimum; ``preds``: ln Q of each seed's model
+    there, (K, 3, n).  To first order a change e of the model's ln Q moves the
+    optimum by A^-1 J^T (e / sigma), A = J^T J; each seed's deviation from the
+    mean is a sample of one seed's noise (K - 1 degrees of freedom), and the
+    mean carries a K-th of its covariance.  Unlike a per-bin variance added to
+    chi^2, this sees that the noise is smooth along r and shared by the data
+    bins one Monte Carlo bin feeds.
+    """
+    K = preds.shape[0]
+    if K < 2 or J.size == 0:
+        return np.zeros((J.shape[1], J.shape[1]))
+    dev = (preds - preds.mean(axis=0))[:, use] / sigma[use][None, :]
+    G = np.linalg.pinv(J.T @ J) @ J.T @ dev.T  # (n, K): each seed's deviation moves the optimum by a column
+    return (G @ G.T) / (K * (K - 1))
 
 
 def beam_rings(profile: RadialProfile) -> np.ndarray | None:
@@ -563,18 +740,21 @@ def beam_rings(profile: RadialProfile) -> np.ndarray | None:
     return edges if np.all(np.diff(edges) > 0) else None
 
 
-def _model_noise(fm: ForwardModel, stack: LayerStack, mask: np.ndarray) -> np.ndarray:
-    """The layered Monte Carlo's noise in ln Q per bin at ``stack``, (3, n): the spread of the prediction over
-    independent seeds (0 and :data:`MODEL_NOISE_SEEDS`), its variance smoothed along r by a running mean over
-    2 MODEL_NOISE_HALF_WIDTH + 1 bins (two samples a bin are too few on their own); 0 outside ``mask``."""
+def _model_noise(fm: ForwardModel, stack: LayerStack, mask: np.ndarray, seeds, of_mean: bool):
+    """(The layered Monte Carlo's noise in ln Q per bin at ``stack``, (3, n); each seed's ln Q, (K, 3, n)): the spread of the prediction over
+    independent ``seeds`` (divided by their number when the model is their mean, ``of_mean``), its variance
+    smoothed along r by a running mean over 2 MODEL_NOISE_HALF_WIDTH + 1 bins (a few samples a bin are too few on
+    their own); 0 outside ``mask``."""
     preds = []
-    for seed in (0, *MODEL_NOISE_SEEDS):
-        fm.seed = seed
-        try:
+    kept = fm.seeds
+    try:
+        for seed in seeds:
+            fm.seeds = (seed,)
             preds.append(np.log(np.maximum(fm.predict(stack), 1e-300)))
-        finally:
-            fm.seed = 0
-    var = np.var(np.array(preds), axis=0, ddof=1)
+    finally:
+        fm.seeds = kept
+    preds = np.array(preds)
+    var = np.var(preds, axis=0, ddof=1) / (len(seeds) if of_mean else 1)
     k = 2 * MODEL_NOISE_HALF_WIDTH + 1
     out = np.zeros_like(var)
     for c in range(3):
@@ -582,7 +762,7 @@ def _model_noise(fm: ForwardModel, stack: LayerStack, mask: np.ndarray) -> np.nd
         n = np.convolve(mask[c].astype(float), np.ones(k), mode="same")
         s = np.convolve(v, np.ones(k), mode="same")
         out[c] = np.where(mask[c] & (n > 0), s / np.maximum(n, 1.0), 0.0)
-    return np.sqrt(out)
+    return np.sqrt(out), preds
 
 
 def chi2_p_value(chi2: float, dof: int) -> float:

@@ -250,6 +250,9 @@ def minimise(
 #: Levenberg-Marquardt: forward-difference step in unit-cube coordinates, first damping, at most this many
 #: rejected steps in a row
 LM_STEP, LM_LAMBDA0, LM_MAX_REJECT = 1e-6, 1e-3, 12
+#: a residual this large (or non-finite) means its point was refused: a step there is rejected, and a Jacobian
+#: that needs it ends the stage (a layered Monte Carlo fit's pinned histories reach no further; fit/driver.py)
+LM_REFUSED = 1e150
 #: Levenberg-Marquardt stops on a step that lowers chi^2 by less than this, relative (2e-4 on a chi^2 of 200: far
 #: below the change of 1 that moves a parameter by its error bar).  1e-4 stopped the demo's coated fit at chi^2
 #: 4838 (a damped step's small gain says little of the distance to the optimum); 1e-6 reaches the basin
@@ -272,10 +275,12 @@ def levenberg_marquardt(residual_fun: Callable[[np.ndarray], np.ndarray], u0: np
     def res(u):
         evals[0] += 1
         r = np.asarray(residual_fun(u), float)
-        return np.where(np.isfinite(r), r, 1e150)
+        return np.where(np.isfinite(r), r, LM_REFUSED)
 
     u = np.clip(np.asarray(u0, float), 0.0, 1.0)
     r = res(u)
+    if np.any(np.abs(r) >= LM_REFUSED):
+        return u, math.inf, evals[0], False, "lm: the start is a refused point (non-finite residuals)"
     f = float(r @ r)
     lam = LM_LAMBDA0
     while evals[0] + n + 1 <= max_evaluations:
@@ -284,7 +289,14 @@ def levenberg_marquardt(residual_fun: Callable[[np.ndarray], np.ndarray], u0: np
             h = LM_STEP if u[k] + LM_STEP <= 1.0 else -LM_STEP
             up = u.copy()
             up[k] += h
-            J[:, k] = (res(up) - r) / h
+            rp = res(up)
+            if np.any(np.abs(rp) >= LM_REFUSED) and 0.0 <= u[k] - h <= 1.0:
+                h = -h  # the residuals refused a point (outside the caller's trust region): the other side
+                up[k] = u[k] + h
+                rp = res(up)
+            if np.any(np.abs(rp) >= LM_REFUSED):
+                return u, f, evals[0], True, "converged (stopped at the edge of the model's trust region)"
+            J[:, k] = (rp - r) / h
         g = J.T @ r
         A = J.T @ J
         # a coordinate at a bound whose gradient pushes it outwards stays there
@@ -304,12 +316,18 @@ def levenberg_marquardt(residual_fun: Callable[[np.ndarray], np.ndarray], u0: np
                 if rejected > LM_MAX_REJECT:
                     return u, f, evals[0], False, "lm: the normal equations are singular"
                 continue
+            if not np.all(np.isfinite(d)):
+                lam *= 4.0
+                rejected += 1
+                if rejected > LM_MAX_REJECT:
+                    return u, f, evals[0], False, "lm: the normal equations are singular"
+                continue
             u_new = np.clip(u + d, 0.0, 1.0)
             step = float(np.max(np.abs(u_new - u)))
             if step <= xtol:
                 return u, f, evals[0], True, "converged (parameter tolerance)"
             r_new = res(u_new)
-            f_new = float(r_new @ r_new)
+            f_new = math.inf if np.any(np.abs(r_new) >= LM_REFUSED) else float(r_new @ r_new)
             if f_new < f:
                 gain = (f - f_new) / max(f, 1e-300)
                 u, r, f = u_new, r_new, f_new

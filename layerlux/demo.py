@@ -36,11 +36,12 @@ as recorded with the sample).  The forward model is the fit's default, the
 exact one: the layered Monte Carlo histories, reweighted to each trial's
 coefficients and rescaled to its thickness, with the top layer's single
 scattering in closed form, and every bin is fitted, those near the beam
-included.  The fit has no global stage for such a stack (its trials would
-be fresh simulations): its Levenberg-Marquardt stage starts from the
-generic template of :func:`fit_template`, in rounds on histories centred at
-each round's start, and the model's own Monte Carlo noise is in its error
-bars.  Diffusion (``model="diffusion"``), which this demo used before, misses
+included.  The fit's defaults for such a stack: from the generic template
+of :func:`fit_template`, short Levenberg-Marquardt rounds from several coat
+thicknesses pick the basin, rounds on histories centred at each round's
+start refine it, and a last round fits the mean of several seeds' models;
+the model's own Monte Carlo noise is in the error bars (``--quick``: no
+starts, two seeds).  Diffusion (``model="diffusion"``), which this demo used before, misses
 the capture at the true stack by 20% to a factor of 4 (the coat is under one
 transport mean free path thick, the base's blue channel has a reduced albedo
 of 0.67) and returned coefficients tens of percent wrong.
@@ -71,6 +72,8 @@ DEFAULTS = dict(
     basis=64,
     global_evaluations=None,  # the fit's own defaults
     local_evaluations=None,
+    mc_seeds=None,
+    global_algorithm=None,
 )
 #: a fast run for tests: a coarse mesh, a small picture, a short fit
 QUICK = dict(
@@ -80,6 +83,8 @@ QUICK = dict(
     basis=16,
     global_evaluations=60,
     local_evaluations=300,
+    mc_seeds=2,
+    global_algorithm="none",  # the layered fit's starts cost three short rounds; a quick run starts at the template
 )
 #: the forward model and window of the fit (see the module notes): the fit's defaults (the exact model)
 FIT_OPTIONS = dict(r_min_mfp=None, seed=0)
@@ -525,7 +530,7 @@ def _run_stages(stage, out, opts, files_in, truth, capture, mesh, mesh_notes, ca
         warnings.simplefilter("always")
         res = fit_profile(prof, template, free=free, bounds={"thickness": THICKNESS_BOUNDS},
                           global_evaluations=opts["global_evaluations"], local_evaluations=opts["local_evaluations"],
-                          input_path=str(final / "profile.json"), progress=lambda f: report("fit", f, 1.0), **FIT_OPTIONS)  # fmt: skip
+                          mc_seeds=opts["mc_seeds"], global_algorithm=opts["global_algorithm"], input_path=str(final / "profile.json"), progress=lambda f: report("fit", f, 1.0), **FIT_OPTIONS)  # fmt: skip
     _collect(caught, notes, "fit")
     if not np.all(np.isfinite(res.values)):
         raise ValueError(f"the fit returned non-finite parameters ({res.message})")

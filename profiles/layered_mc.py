@@ -91,7 +91,7 @@ import numpy as np
 from .layer import LayerStack, as_stack
 from .montecarlo import _face_distance, _meet_face, _refract, default_r_max, hg_scatter
 
-__all__ = ["Histories", "simulate_histories", "profiles", "totals", "events_estimate", "CACHE", "DEFAULT_PACKETS",
+__all__ = ["Histories", "FewEffective", "simulate_histories", "profiles", "totals", "events_estimate", "CACHE", "DEFAULT_PACKETS",
            "MIN_ESS", "PER_DECADE"]
 
 #: packets per channel and simulation (the noise of a profile bin falls as 1/sqrt of it)
@@ -587,6 +587,11 @@ def simulate_histories(stack: LayerStack, channel: int, n_photons: int = DEFAULT
     return h
 
 
+class FewEffective(RuntimeError):
+    """Raised inside :meth:`_Cache.pinned` with ``refuse=True`` where no run held reaches the pinned effective
+    sample size: the caller treats the point as outside its trust region instead of paying a fresh simulation."""
+
+
 class _Cache:
     """Histories per (structure, channel), most recent first; a lookup reweights (and rescales) or simulates afresh.
 
@@ -602,26 +607,34 @@ class _Cache:
         self.simulations = 0
         #: while pinned (see :meth:`pinned`), the smallest relative ESS at which a run is still reweighted
         self._min_ess: float | None = None
+        #: while pinned with refuse=True: below that ESS raise FewEffective instead of simulating
+        self._refuse = False
 
     def clear(self) -> None:
         self._store.clear()
 
     @contextlib.contextmanager
-    def pinned(self, min_ess: float = 0.05):
-        """Within the block, reweight the runs held down to a relative ESS of ``min_ess`` before simulating afresh.
+    def pinned(self, min_ess: float = 0.05, refuse: bool = False):
+        """Within the block, reweight the runs held down to a relative ESS of ``min_ess`` before simulating afresh
+        (``refuse``: raise :class:`FewEffective` there instead).
 
         An optimiser needs a smooth objective: every fresh simulation is a new
         noise realisation, a jump in the cost that can stop a trust-region
         method short of the optimum.  A fit therefore centres the histories at
         its current point (clears the cache and evaluates there), optimises with
         them pinned, and centres them again at the result until it stops moving.
+        With ``refuse`` the points where the reweighting holds too few effective
+        histories are outside the optimiser's reach: far from its centre a
+        reweighted estimate is dominated by a few heavy weights, and an
+        optimiser finds its errors (a fit that reweighted down to ESS 0.05
+        reported a reduced chi^2 of 0.58 where fresh histories gave 4.9).
         """
-        old = self._min_ess
-        self._min_ess = float(min_ess)
+        old = self._min_ess, self._refuse
+        self._min_ess, self._refuse = float(min_ess), bool(refuse)
         try:
             yield self
         finally:
-            self._min_ess = old
+            self._min_ess, self._refuse = old
 
     def tallies(self, stack: LayerStack, c: int, n_photons: int, seed: int, progress=None, windows=()):
         """(histories, top, bottom, their effective counts, relative ESS) at the stack's channel-c coefficients and
@@ -646,6 +659,9 @@ class _Cache:
                 break
         if best is not None and best[-1] >= (MIN_ESS if self._min_ess is None else self._min_ess):
             return best
+        if self._refuse and self._min_ess is not None and runs:
+            raise FewEffective(f"the histories held reach an effective sample size of {best[-1]:.3g} here, below "
+                               f"the pinned {self._min_ess:g}")  # fmt: skip
         h = simulate_histories(stack, c, n_photons, seed=seed, progress=progress)
         self.simulations += 1
         runs.insert(0, h)

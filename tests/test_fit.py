@@ -15,6 +15,7 @@ import pytest
 
 from layerlux.acquire.radial import RadialProfile
 from layerlux.fit import FitWarning, fit_profile, parse_free
+from layerlux.fit.driver import _seed_covariance
 from layerlux.fit.forward import ForwardModel
 from layerlux.fit.params import Parameterisation
 from layerlux.profiles import Layer, LayerStack, preset_layer
@@ -193,20 +194,60 @@ def test_layered_exact_fit_recovers_the_thickness_and_counts_its_own_noise():
     """The default (exact) model of a coat over a base: its Monte Carlo noise is measured and in the error bars.
 
     The profile is the layered model's own at the truth (seed 0); the fit reaches other thicknesses from
-    histories centred elsewhere (its start, 1 mm), another noise realisation, so the thickness comes back within
-    the model's noise, not exactly, and the error bar says so."""
+    histories centred elsewhere (its start, 1 mm), another noise realisation, and ends on the mean of
+    two seeds' models, so the thickness comes back within the model's noise, not exactly, and the error
+    bar says so."""
     truth = LayerStack((Layer([0.01, 0.01, 0.01], [3.0, 3.0, 3.0], 1.4, 0.4, name="coat"), preset_layer("skin1").replace(eta=1.4)))
     prof = synthetic_profile(truth, noise=0.01)
     tmpl = LayerStack((Layer(0.01, 3.0, 1.4, 1.0, name="coat"), truth.layers[1]))
-    res = quiet_fit(prof, tmpl, free=["thickness", "0.sigma_s_prime:shared"], bounds={"thickness": (0.02, 5.0)})
+    res = quiet_fit(prof, tmpl, free=["thickness", "0.sigma_s_prime:shared"], bounds={"thickness": (0.02, 5.0)},
+                    mc_seeds=2)  # two seeds keep the test short; the default is MC_SEEDS
     assert res.radiance_model == "exact" and "Monte Carlo" in res.provenance["forward_model"]
-    assert "layered Monte Carlo's own noise" in res.model_noise
-    # the model's noise (measured from two seeds) accounts for most of the misfit against its own noisy profile:
+    d0 = res.value("layers[0].thickness")
+    assert "mean of 2 independent layered Monte Carlo models" in res.model_noise
+    noise = res.provenance["mc_seeds"]["model_noise_sigma"]
+    assert res.provenance["mc_seeds"]["seeds"] == 2 and set(noise) == set(res.labels)
+    # the model's share of the thickness's error bar (ln units) is part of it, and not nothing
+    assert 0.0 < noise["layers[0].thickness"] * d0 <= res.error("layers[0].thickness") * 1.0001
+    # the model's noise (measured from the seeds) accounts for most of the misfit against its own noisy profile:
     # measured reduced chi^2 0.8-1.5 (it would be ~3 with the profile's 1% alone)
     assert res.reduced_chi2 < 2.0, res.message
     d, s = res.value("layers[0].thickness"), res.error("layers[0].thickness")
     assert d == pytest.approx(0.4, rel=0.05) and abs(d - 0.4) <= 4.0 * s
     assert [st.algorithm for _, st in res.stages] == ["LM"] * len(res.stages)
+
+
+def test_seed_covariance_is_the_linear_propagation_of_the_seeds_spread():
+    # a model linear in its coordinates: each seed's ln Q is the mean's moved along J by a known shift delta_j,
+    # so the optimum each seed alone would give moves by delta_j exactly; the mean's covariance is then the
+    # sample covariance of the delta_j over K (an identity, no fit involved)
+    rng = np.random.default_rng(3)
+    n_bins, K = 40, 5
+    use = np.zeros((3, n_bins), bool)
+    use[0, 5:35] = True
+    use[2, 10:40] = True
+    sigma = np.where(use, rng.uniform(0.01, 0.05, (3, n_bins)), np.inf)
+    dlnq = rng.normal(size=(3, n_bins, 2))  # d ln Q / d theta per bin, two coordinates
+    J = dlnq[use] / sigma[use][:, None]
+    delta = rng.normal(scale=[0.02, 0.1], size=(K, 2))
+    preds = np.log(2.0) + np.einsum("cbk,jk->jcb", dlnq, delta)
+    C = _seed_covariance(J, preds, use, sigma)
+    d = delta - delta.mean(axis=0)
+    np.testing.assert_allclose(C, d.T @ d / (K * (K - 1)), rtol=1e-9, atol=1e-15)
+    assert _seed_covariance(J, preds[:1], use, sigma).shape == (2, 2) and not _seed_covariance(J, preds[:1], use, sigma).any()
+
+
+def test_thickness_starts_are_for_layered_exact_fits_only():
+    prof = synthetic_profile(HALF)
+    with pytest.raises(ValueError, match="'starts'.*layered template under the exact model"):
+        fit_profile(prof, global_algorithm="starts")
+
+
+def test_mc_seeds_is_checked():
+    prof = synthetic_profile(HALF)
+    for bad in (0, 65, 2.5, True):
+        with pytest.raises(ValueError, match="mc_seeds must be an integer from 1 to 64"):
+            fit_profile(prof, mc_seeds=bad)
 
 
 def test_extended_source_on_a_thin_top_layer_warns():

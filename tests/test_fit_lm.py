@@ -36,6 +36,26 @@ def test_a_minimum_outside_the_box_ends_on_its_bound():
     assert u[0] == pytest.approx(float(data @ e / (e @ e)), rel=1e-4)
 
 
+def test_refused_points_end_the_stage_at_the_edge_of_the_trust_region():
+    # a parabola with its minimum at u = (0.8, 0.5), whose residuals refuse every point with u0 > 0.6 (as the
+    # layered Monte Carlo fit does where its pinned histories reach no further): steps there are rejected, the
+    # stage ends inside the region, at its edge, well below its start's cost, with no NaN and no overflow (the
+    # other coordinate need not be at its best: at the wall LM's steps shrink until it stops; a fit's next round
+    # recentres there)
+    def res(u):
+        if u[0] > 0.6:
+            return np.full(2, np.inf)
+        return np.array([u[0] - 0.8, 3.0 * (u[1] - 0.5)])
+
+    u0 = np.array([0.2, 0.1])
+    u, f, n, ok, msg = levenberg_marquardt(res, u0, max_evaluations=500)
+    assert np.all(np.isfinite(u)) and 0.55 <= u[0] <= 0.6
+    assert f < 0.25 * float(res(u0) @ res(u0)) and ok, msg
+    # a start that is itself refused ends at once, unconverged
+    u, f, n, ok, msg = levenberg_marquardt(res, np.array([0.7, 0.5]))
+    assert not ok and f == math.inf and "refused" in msg
+
+
 def test_minimise_takes_lm_and_needs_the_residuals():
     def res(u):
         return np.array([u[0] - 0.3, 2.0 * (u[1] - 0.6)])

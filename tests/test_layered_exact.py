@@ -130,6 +130,23 @@ def test_a_large_step_simulates_afresh_and_a_small_one_reweights():
     assert layered_mc.CACHE.simulations == n0 + 1  # the effective sample size fell below MIN_ESS
 
 
+def test_pinned_with_refuse_keeps_the_optimiser_where_the_histories_reach():
+    # inside pinned(refuse=True) a point the histories held cannot reach with the pinned ESS raises instead of
+    # simulating (the fit's trust region); a near point reweights as always, and outside the block a far point
+    # simulates afresh again
+    layered_mc.CACHE.clear()
+    total_reflectance(_coat_over_base(base_sa=0.35), model="exact")
+    n0 = layered_mc.CACHE.simulations
+    far = _coat_over_base(base_sa=3.5, coat_ssp=3.0)
+    with layered_mc.CACHE.pinned(0.3, refuse=True):
+        total_reflectance(_coat_over_base(base_sa=0.37), model="exact")
+        with pytest.raises(layered_mc.FewEffective, match="effective sample size of .* below the pinned 0.3"):
+            total_reflectance(far, model="exact")
+    assert layered_mc.CACHE.simulations == n0
+    total_reflectance(far, model="exact")
+    assert layered_mc.CACHE.simulations == n0 + 1
+
+
 def test_what_serves_what():
     translucent = LayerStack((Layer(0.01, 1.0, 1.4, 0.5), Layer(0.0, 1.0, 1.3, math.inf)))
     assert models_used(translucent)[0][0].startswith("diffusion (a semi-infinite bottom layer without absorption")

@@ -66,8 +66,9 @@ def register(sub) -> None:
     p.add_argument("--source", choices=SOURCES, default="point",
                    help="diffusion source of a half-space: the core's point dipole, or the beam-integrated 'extended' source")
     p.add_argument("--global", dest="global_algorithm", choices=sorted(GLOBAL_ALGORITHMS), default=None,
-                   help="nlopt global stage (default mlsl: MLSL on a low-discrepancy sequence, BOBYQA searches; none "
-                        "for a layered template under the exact model, whose local stage starts at the template)")
+                   help="global stage (default mlsl: nlopt's MLSL on a low-discrepancy sequence, BOBYQA searches; for "
+                        "a layered template under the exact model, starts: short rounds from 0.25, 1 and 4 times the "
+                        "template's coat thickness; none: the local stage starts at the template)")  # fmt: skip
     p.add_argument("--local", dest="local_algorithm", choices=sorted(LOCAL_ALGORITHMS), default=None,
                    help="local stage (default bobyqa; lm, Levenberg-Marquardt, for a layered template under the exact "
                         "model)")
@@ -78,6 +79,10 @@ def register(sub) -> None:
                         "default: 1 under diffusion, 0 under the exact model)")  # fmt: skip
     p.add_argument("--min-snr", type=float, default=MIN_SNR, metavar="S", help=f"lowest Q/stderr of a fitted bin (default {MIN_SNR:g})")
     p.add_argument("--seed", type=int, default=0, help="seed of the stochastic global stage")
+    p.add_argument("--mc-seeds", type=int, default=None, metavar="K",
+                   help="a layered template under the exact model: end the fit on K independent Monte Carlo seeds, "
+                        "report their mean, and put their spread in the error bars (default 4; 1: one seed, faster, "
+                        "error bars that miss the model's noise)")  # fmt: skip
     p.add_argument("--global-evaluations", type=int, metavar="N",
                    help="budget of the global stage per independent part (default: it scales with the number of "
                         "free parameters n, max(60, 30 (n + 1)); raise it when a fit ends in a poor basin)")  # fmt: skip
@@ -158,6 +163,7 @@ def _options(args) -> dict:
     check_range(args.r_min_mfp, "--r-min-mfp", 0.0, 1e3)
     check_range(args.min_snr, "--min-snr", 0.0, 1e6, lo_open=True)
     check_range(args.seed, "--seed", 0, 2**32 - 1)
+    check_range(args.mc_seeds, "--mc-seeds", 1, 64)
     check_range(args.jobs, "--jobs", 1, 256)
     template, free, bounds = load_template(args.template, args.eta)
     if args.free:
@@ -174,7 +180,7 @@ def _options(args) -> dict:
                 global_algorithm=args.global_algorithm, local_algorithm=args.local_algorithm, r_min_mm=args.r_min,
                 r_max_mm=args.r_max, r_min_mfp="auto" if args.r_min_mfp is None else (args.r_min_mfp or None),
                 min_snr=args.min_snr, seed=args.seed, global_evaluations=args.global_evaluations,
-                local_evaluations=args.max_evaluations)  # fmt: skip
+                local_evaluations=args.max_evaluations, mc_seeds=args.mc_seeds)  # fmt: skip
 
 
 def _fit_one(path: str, options: dict, progress=None):
