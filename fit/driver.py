@@ -77,6 +77,8 @@ LAYERED_GLOBAL = "starts"
 #: short round (STARTS_JACOBIANS Levenberg-Marquardt Jacobians) from each, and goes on from the lowest chi^2
 LAYERED_STARTS = (0.25, 1.0, 4.0)
 STARTS_JACOBIANS = 6
+#: the rise of chi^2 within which another start's end counts as just as good: a 3-sigma move of one coordinate
+AMBIGUOUS_DCHI2 = 9.0
 #: the tag of a start's stages (their budget is short by design: they do not count towards "converged")
 _START_TAG = " (start: thickness x"
 #: ... and its local stage: Levenberg-Marquardt (a few Jacobians where BOBYQA took 2435 evaluations in 9 dimensions)
@@ -401,32 +403,21 @@ def fit_profile(
 
             # a layered Monte Carlo fit's point beyond its pinned histories' reach (FewEffective) is outside the
             # trust region: an infinite cost, which every local stage treats as a rejected step
-            def cost(v, idx=idx, base=base, obj=obj):
-                heartbeat()
-                w = base.copy()
-                w[idx] = v
-                try:
-                    return obj.cost(param.u_to_theta(w))
-                except FewEffective:
-                    return 1e300
+            def trial(fun, refused, idx=idx, base=base):
+                def at(v):
+                    heartbeat()
+                    w = base.copy()
+                    w[idx] = v
+                    try:
+                        return fun(param.u_to_theta(w))
+                    except FewEffective:
+                        return refused()
 
-            def residual(v, idx=idx, base=base, obj=obj):
-                heartbeat()
-                w = base.copy()
-                w[idx] = v
-                try:
-                    return obj.residuals(param.u_to_theta(w))
-                except FewEffective:
-                    return np.full(obj.n_data, LM_REFUSED)
+                return at
 
-            def soft_cost(v, idx=idx, base=base, obj=soft):
-                heartbeat()
-                w = base.copy()
-                w[idx] = v
-                try:
-                    return obj.robust_cost(param.u_to_theta(w))
-                except FewEffective:
-                    return 1e300
+            cost = trial(obj.cost, lambda: 1e300)
+            residual = trial(obj.residuals, lambda obj=obj: np.full(obj.n_data, LM_REFUSED))
+            soft_cost = trial(soft.robust_cost, lambda: 1e300)
 
             part = ("+".join(CHANNELS[c] for c in chans) if len(parts) > 1 else "all") + tag
             below = None if refine_factor is None else refine_factor * cost(u[idx])
@@ -645,10 +636,6 @@ def _thickness_starts(u, mask, param, fm, optimise, cost_of):
             notes.append(f"{param.coords[k].label}: a start ended at {t:.3g} with chi^2 {c:.1f}, within "
                          f"{AMBIGUOUS_DCHI2:g} of the best start's {best[0]:.1f} at {tb:.3g}: the data may not decide it")  # fmt: skip
     return best[1], notes
-
-
-#: the rise of chi^2 within which another start's end counts as just as good: a 3-sigma move of one coordinate
-AMBIGUOUS_DCHI2 = 9.0
 
 
 def _centred_rounds(u, mask, param, fm, optimise, global_algorithm):

@@ -233,9 +233,8 @@ class ForwardModel:
             raise ValueError(f"model must be one of {MODELS}, got {model!r}")
         self.model = model
         self.packets = packets
-        #: the layered Monte Carlo's seed (the fit measures the model's noise by changing it)
-        self.seed = 0
-        #: when set, the seeds whose layered Monte Carlo models are averaged (overrides ``seed``; a fit's ensemble)
+        #: the seeds whose layered Monte Carlo models are averaged (None: seed 0 alone); a fit changes them to
+        #: measure the model's noise and to fit the mean of several
         self.seeds: tuple[int, ...] | None = None
         if not (0.0 <= aperture_deg < 90.0) or (aperture_deg > 0 and view_angle_deg != 0):
             raise ValueError(f"aperture_deg must be in [0, 90) degrees, and 0 for an oblique camera, got {aperture_deg!r}")
@@ -320,7 +319,7 @@ class ForwardModel:
                 Q = _tables_radiance(layer, eta, self.r_mm, self.view_angle_deg, self.aperture_deg, chans)
             else:
                 chans = (0, 1, 2)
-                seeds = (self.seed,) if self.seeds is None or used != "exact (Monte Carlo)" else self.seeds
+                seeds = (0,) if self.seeds is None or used != "exact (Monte Carlo)" else self.seeds
                 Q = model_radiance(stack, self.r_mm, **ang, packets=self.packets, seed=seeds[0])
                 for s in seeds[1:]:
                     Q = Q + model_radiance(stack, self.r_mm, **ang, packets=self.packets, seed=s)
