@@ -1,7 +1,7 @@
 """The exact half-space model: speed beside the dipole, accuracy against independent Monte Carlo runs,
 the tables' interpolation error, and an accuracy map of diffusion against it.
 
-Run by hand (several minutes on 2 cores; --quick for a short version):
+Run by hand (several minutes on 2 cores; --quick for a short version, --speed-only for section 1):
 
     .venv/bin/python benchmarks/bench_exact.py --out benchmarks/reports/exact [--photons 2000000]
     [--check-run /path/to/g0.600.npz]
@@ -245,6 +245,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=2027)
     ap.add_argument("--check-run", help="a g*.npz run of scripts/make_halfspace_tables.py at a g between nodes")
     ap.add_argument("--quick", action="store_true", help="speed, interpolation and the map only")
+    ap.add_argument("--speed-only", action="store_true",
+                    help="section 1 alone, written to speed.md in --out (README.md is left as it is)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -256,6 +258,12 @@ def main(argv=None):
              f"Tables: g nodes {tab.g.tolist()}, index nodes {tab.etas.tolist()}; "
              + ", ".join(f"g {p['g']:g}: {p['packets']:.3g} packets" for p in tab.provenance["per_g"]) + ".", ""]  # fmt: skip
     speed(lines)
+    if args.speed_only:
+        lines[0] = "# The exact half-space model: speed"
+        lines[2] = lines[2].replace("`benchmarks/bench_exact.py`", "`benchmarks/bench_exact.py --speed-only`")
+        (out / "speed.md").write_text("\n".join(lines) + "\n")
+        print("\n".join(lines))
+        return
     if not args.quick:
         accuracy(lines, args.photons, args.seed)
     interpolation(lines, args.check_run)

@@ -221,6 +221,24 @@ class HalfspaceTable:
         _, w = self.tail_weights(gi, ei, a)
         return mass + (w @ P) * float(self.tail_ang[gi, ei] @ q)
 
+    @lru_cache(maxsize=64)
+    def _node_stack(self, gi: int, eis: tuple, key) -> tuple[np.ndarray, np.ndarray]:
+        """The projected tables of index nodes ``eis`` at g node ``gi``, stacked: (E', NB, X), and their tails'
+        Rayleigh masses scaled by C and the tail's angular factor, (E', K, X) (what :meth:`bin_mass` sums)."""
+        q = _q_vector(key, self.n_moments)
+        hq = np.stack([self._projected(gi, ei, key).T for ei in eis])
+        pt = np.stack([self._tail_matrix(gi, ei)[1] * (self.tail_c[gi, ei] * float(self.tail_ang[gi, ei] @ q))
+                       for ei in eis])  # fmt: skip
+        return np.ascontiguousarray(hq), pt
+
+    def bin_masses(self, gi: int, eis: tuple, a: np.ndarray, key) -> np.ndarray:
+        """:meth:`bin_mass` of C albedos at every index node of ``eis`` at once, (E', C, X); the count and
+        tail weights, which do not depend on the index, computed once."""
+        hq, pt = self._node_stack(gi, eis, key)
+        cw = self.count_weights(gi, a)  # (C, NB)
+        _, w = tail_trapezoid(int(self.n_max[gi]), a)  # (C, K)
+        return cw @ hq + w @ pt
+
     def tail_density(self, gi: int, ei: int, a, x: np.ndarray) -> np.ndarray:
         """The tail's exit density per unit reduced area at radii x (no angular factor), (n,) for one albedo,
         (C, n) for an array of C."""
@@ -345,21 +363,46 @@ def _bins_to_points(mass: np.ndarray, x_edges: np.ndarray, dln: float) -> tuple[
     """
     e = x_edges[1:-1]
     area = np.pi * (e[1:] ** 2 - e[:-1] ** 2)
-    m = mass[..., 1:-1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        y = np.log(np.where(m > _EMPTY, m / area, np.nan))
+    m = np.ascontiguousarray(mass[..., 1:-1], dtype=float)
     t = np.log(np.sqrt(e[:-1] * e[1:]))
-    s = np.gradient(y, dln, axis=-1)
-    k = np.zeros_like(y)
-    k[..., 1:-1] = (y[..., 2:] - 2 * y[..., 1:-1] + y[..., :-2]) / dln**2
-    s = np.nan_to_num(s, nan=0.0)
-    k = np.clip(np.nan_to_num(k, nan=0.0), -200.0, 200.0)
     tau = 0.5 * dln * _GL8[0]
     w = 0.5 * dln * _GL8[1]
-    num = (w * np.exp((s[..., None] + 2.0) * tau + 0.5 * k[..., None] * tau**2)).sum(-1)
-    den = (w * np.exp(2.0 * tau)).sum()
-    y = y - np.log(num / den)
-    return t, np.where(np.isfinite(y), y, -np.inf)
+    y = _centre_values(m.reshape(-1, m.shape[-1]), area, float(dln), tau, w, float((w * np.exp(2.0 * tau)).sum()))
+    return t, y.reshape(m.shape)
+
+
+@numba.njit(cache=True)
+def _centre_values(m, area, dln, tau, w, den):
+    """The per-row work of :func:`_bins_to_points` (R, X): ln of the mean density, its slope (central
+    differences, one-sided at the ends) and curvature (0 at the ends), each 0 where undefined, the curvature
+    clipped to +-200, and the mean-to-centre correction by the 8-point rule."""
+    R, X = m.shape
+    y = np.empty((R, X))
+    out = np.empty((R, X))
+    for r in range(R):
+        for i in range(X):
+            y[r, i] = math.log(m[r, i] / area[i]) if m[r, i] > _EMPTY else math.nan
+        for i in range(X):
+            if X < 2:
+                s = 0.0
+            elif i == 0:
+                s = (y[r, 1] - y[r, 0]) / dln
+            elif i == X - 1:
+                s = (y[r, X - 1] - y[r, X - 2]) / dln
+            else:
+                s = (y[r, i + 1] - y[r, i - 1]) / (2.0 * dln)
+            if math.isnan(s):
+                s = 0.0
+            k = 0.0
+            if 0 < i < X - 1:
+                k = (y[r, i + 1] - 2 * y[r, i] + y[r, i - 1]) / dln**2
+                k = 0.0 if math.isnan(k) else min(max(k, -200.0), 200.0)
+            num = 0.0
+            for j in range(tau.size):
+                num += w[j] * math.exp((s + 2.0) * tau[j] + 0.5 * k * tau[j] ** 2)
+            v = y[r, i] - math.log(num / den)
+            out[r, i] = v if math.isfinite(v) else -math.inf
+    return out
 
 
 _x8, _w8 = np.polynomial.legendre.leggauss(8)
@@ -432,6 +475,23 @@ def _hermite_rows(t0, h, y, to, low_slope):
     return out
 
 
+@numba.njit(cache=True)
+def _low_slopes(t, y):
+    """:func:`_low_slope` of every row of y (R, X), (R,)."""
+    out = np.zeros(y.shape[0])
+    for r in range(y.shape[0]):
+        first, last, found = -1, -1, 0
+        for k in range(min(_LOW_FIT + 2, y.shape[1])):
+            if np.isfinite(y[r, k]) and found < _LOW_FIT:
+                if first < 0:
+                    first = k
+                last = k
+                found += 1
+        if found >= 2:
+            out[r] = (y[r, last] - y[r, first]) / (t[last] - t[first])
+    return out
+
+
 def _low_slope(t: np.ndarray, y: np.ndarray) -> float:
     """Log-log slope of a profile's lowest bins: the first _LOW_FIT finite of its first _LOW_FIT + 2 (0 if < 2)."""
     fin = np.nonzero(np.isfinite(y[: _LOW_FIT + 2]))[0][:_LOW_FIT]
@@ -482,14 +542,15 @@ def multiple(sigma_a, sigma_s_prime, eta: float, g: float, r_mm: np.ndarray, vie
         lx = np.log(np.maximum(u * c_g[:, None], 0.1 * float(tab.x_edges[1])))
         # combine the index nodes on the bins' centres (shared by every index at this g), then interpolate once
         # (the bins' masses of every index node go through _bins_to_points together)
-        masses = np.stack([np.atleast_2d(tab.bin_mass(gi, ei, a_g, q, key)) for ei in eidx])  # (E', C, X)
+        masses = tab.bin_masses(gi, tuple(int(e) for e in eidx), a_g, key)  # (E', C, X)
         t, ys = _bins_to_points(masses, tab.x_edges, tab.dln_x)
+        slopes = _low_slopes(t, ys.reshape(-1, ys.shape[-1])).reshape(ys.shape[:2])  # (E', C)
         y = 0.0
         slope = 0.0
         for k, we in enumerate(ew):
             with np.errstate(invalid="ignore"):
                 y = y + we * ys[k]
-            slope = slope + we * np.array([_low_slope(t, row) for row in ys[k]])
+            slope = slope + we * slopes[k]
         yo = _interp_log(t, y, lx, np.clip(slope, -1.5, 0.0))
         beyond = lx > t[-1]
         chans = np.nonzero(beyond.any(axis=1))[0]

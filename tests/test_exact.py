@@ -213,3 +213,20 @@ def test_tabulated_cone_single_scattering_is_the_quadrature():
         assert fast[0] == 0.0 and np.all(np.abs(fast[live] / slow[live] - 1.0) < 3e-4), (ap, eta, g, cone)
     assert np.array_equal(exact.single(0.1, 1.0, 1.4, 0.0, r, 0.0, 15.0, depth_mm=0.3),
                           exact._single_nodes(0.1, 1.0, 1.4, 0.0, r, 0.0, 15.0, 0.3))
+
+
+def test_index_nodes_at_once_equal_one_at_a_time():
+    # the combined evaluation of several index nodes (what multiple() uses) against bin_mass node by node,
+    # and the compiled low-end slopes against the per-row reference
+    tab = exact.table()
+    a = np.array([0.3, 0.9, 0.999])
+    for key in (None, ("view", 30.0), ("cone", 15.0)):
+        q = exact._q_vector(key, tab.n_moments)
+        both = tab.bin_masses(1, (2, 3, 4), a, key)
+        for k, ei in enumerate((2, 3, 4)):
+            np.testing.assert_allclose(both[k], tab.bin_mass(1, ei, a, q, key), rtol=1e-12, atol=0)
+    t, ys = exact._bins_to_points(tab.bin_masses(0, (3,), a, None), tab.x_edges, tab.dln_x)
+    rows = ys.reshape(-1, ys.shape[-1]).copy()
+    rows[1, :3] = -np.inf  # an empty start: the slope comes from the next finite bins
+    want = [exact._low_slope(t, row) for row in rows]
+    np.testing.assert_allclose(exact._low_slopes(t, rows), want, rtol=1e-12)
