@@ -35,7 +35,6 @@ def main(argv=None):
     ap.add_argument("--out", default="benchmarks/reports/exact/energy.md")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
-    u = np.geomspace(1e-4, 1e4, 4000)  # transport mean free paths of the densest channel, stretched below
     rel, bad, worst = [], 0, None
     t0 = time.perf_counter()
     for i in range(args.stacks):

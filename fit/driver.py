@@ -77,6 +77,12 @@ LAYERED_GLOBAL = "starts"
 #: short round (STARTS_JACOBIANS Levenberg-Marquardt Jacobians) from each, and goes on from the lowest chi^2
 LAYERED_STARTS = (0.25, 1.0, 4.0)
 STARTS_JACOBIANS = 6
+#: a start explores: its histories are reweighted down to this relative effective sample size without a
+#: trust region (under MC_PINNED_ESS a start's short round stayed near its start, and the comparison between
+#: starts was between near-template points); its end is then judged on histories simulated afresh there.
+#: On the four captures of benchmarks/fit_layered_exact.py: 16 of 27 well-determined parameters within 2 sigma,
+#: thickness -54 / +16 / -44 / +2% (starts under the trust region: 5 of 27, -80 / +280 / +18 / +1%)
+STARTS_PINNED_ESS = 0.05
 #: the rise of chi^2 within which another start's end counts as just as good: a 3-sigma move of one coordinate
 AMBIGUOUS_DCHI2 = 9.0
 #: the tag of a start's stages (their budget is short by design: they do not count towards "converged")
@@ -96,6 +102,8 @@ MC_ROUNDS, MC_PINNED_ESS, MC_ROUND_TOL, MC_ROUND_STEP = 8, 0.3, 0.01, 0.005
 #: 3% error bar, because the histories' noise is smooth along r (a fit follows it) and is shared by the data bins
 #: one Monte Carlo bin feeds (so it is not the independent per-bin noise chi^2 assumes)
 MC_SEEDS = 4
+#: the packets a layered fit's simulations may use (below 1e4 a simulation's bins near the beam are mostly empty)
+MC_PACKETS_RANGE = (10_000, 100_000_000)
 #: half-width, in bins, of the running mean that smooths the measured model variance along r
 MODEL_NOISE_HALF_WIDTH = 3
 
@@ -176,6 +184,7 @@ def fit_profile(
     r_max_mm: float | None = None,
     seed: int = 0,
     mc_seeds: int | None = None,
+    mc_packets: int | None = None,
     input_path: str | None = None,
     decouple: bool = True,
     r_min_mfp: float | None | str = "auto",
@@ -239,6 +248,10 @@ def fit_profile(
         miss what the model's noise does): the last round fits the mean of
         their models, and the fitted values' sensitivity to the noise left in
         that mean is part of the error bars.
+    mc_packets : int, optional
+        Packets per channel of each layered Monte Carlo simulation (default
+        :data:`layerlux.profiles.layered_mc.DEFAULT_PACKETS`); fewer is faster
+        and noisier (the noise, measured, is in the error bars).
     input_path : str, optional
         The input file, recorded in the provenance.
     decouple : bool
@@ -277,6 +290,10 @@ def fit_profile(
         mc_seeds = MC_SEEDS
     if isinstance(mc_seeds, bool) or not isinstance(mc_seeds, (int, np.integer)) or not 1 <= mc_seeds <= 64:
         raise ValueError(f"mc_seeds must be an integer from 1 to 64, got {mc_seeds!r}")
+    if mc_packets is not None and (isinstance(mc_packets, bool) or not isinstance(mc_packets, (int, np.integer))
+                                   or not MC_PACKETS_RANGE[0] <= mc_packets <= MC_PACKETS_RANGE[1]):  # fmt: skip
+        raise ValueError(f"mc_packets must be an integer from {MC_PACKETS_RANGE[0]:,} to {MC_PACKETS_RANGE[1]:,}, "
+                         f"got {mc_packets!r}")  # fmt: skip
     for name in ("value", "stderr"):
         if not np.all(np.isfinite(getattr(profile, name))):
             raise ValueError(f"the profile's {name} holds NaN or infinite values")
@@ -344,7 +361,8 @@ def fit_profile(
     fm = ForwardModel(profile.r_lo_mm, profile.r_hi_mm, beam_r_mm=None if beam is None else beam[0],
                       beam=None if beam is None else beam[1], view_angle_deg=float(profile.view_angle_deg),
                       aperture_deg=aperture_deg, model=model, radiance_model=radiance_model, layer_model=layer_model, source=source,
-                      r_min_mm=_grid_floor(template, specs, profile), beam_edges_mm=beam_rings(profile))  # fmt: skip
+                      r_min_mm=_grid_floor(template, specs, profile), beam_edges_mm=beam_rings(profile),
+                      packets=None if mc_packets is None else int(mc_packets))  # fmt: skip
     exact_model = fm.is_exact(template)
     geometry_free = sorted({p.name for p in specs if p.name == "eta"})
     if exact_model and fm.served_by(template) == "exact (Monte Carlo)" and geometry_free:
@@ -536,10 +554,8 @@ def fit_profile(
     for text in notes:
         warnings.warn(text, FitWarning, stacklevel=2)
 
-    local = [s for p, s in stages if s.algorithm in LOCAL_ALGORITHMS.values() and _START_TAG not in p]
-    ok_stages = all(s.converged for s in local)
     p_value = chi2_p_value(chi2, dof)
-    status, message = _status(chi2, dof, p_value, ok_stages, at_bound, stages, len(parts))
+    status, message = _status(chi2, dof, p_value, _deciding_stages(stages, mc_layered), at_bound, len(parts))
     success = status == "converged"
 
     scale_val = np.exp(log_s)
@@ -601,8 +617,10 @@ def _thickness_starts(u, mask, param, fm, optimise, cost_of):
 
     The coat's optical depth decides which basin a local stage falls into
     (how much of the light the base sees); the other coordinates are then
-    found by the local stage.  Each start simulates afresh at its point, so
-    the starts' costs have the same model noise as any two points of a fit.
+    found by the local stage.  Each start simulates afresh at its point and
+    moves on those histories (:data:`STARTS_PINNED_ESS`); its end's chi^2 comes
+    from histories simulated afresh at the end, so the starts' costs have the
+    same model noise as any two points of a fit and no reweighting bias.
     A note says so when a start other than the best ends within
     :data:`AMBIGUOUS_DCHI2` of it at a thickness more than 20% away: the data
     do not choose between them.
@@ -624,9 +642,10 @@ def _thickness_starts(u, mask, param, fm, optimise, cost_of):
         us = param.theta_to_u(th)
         layered_mc.CACHE.clear()
         fm.predict(param.stack(th))
-        with layered_mc.CACHE.pinned(MC_PINNED_ESS, refuse=True):
+        with layered_mc.CACHE.pinned(STARTS_PINNED_ESS):
             v = optimise(us.copy(), mask, "none", f"{_START_TAG}{factor:g})", budget=budget)
-            ends.append((cost_of(v), v, th))
+        layered_mc.CACHE.clear()  # the end's chi^2 on fresh histories centred there, not on the start's reweighted
+        ends.append((cost_of(v), v, th))
     best = min(ends, key=lambda e: e[0])
     tb = math.exp(param.u_to_theta(best[1])[k])
     notes = []
@@ -761,10 +780,23 @@ def chi2_p_value(chi2: float, dof: int) -> float:
     return float(chi2_dist.sf(chi2, dof))
 
 
-def _status(chi2, dof, p_value, ok_stages, at_bound, stages, n_parts) -> tuple[str, str]:
+def _deciding_stages(stages, rounds: bool) -> list:
+    """The (part, stage) pairs whose convergence decides the status: every local stage but a start's (whose budget
+    is short by design); with ``rounds`` (a layered Monte Carlo fit, whose every round starts where the one before
+    ended, on histories centred there) only each part's last round, which the reported values come from."""
+    local = [(p, s) for p, s in stages if s.algorithm in LOCAL_ALGORITHMS.values() and _START_TAG not in p]
+    if not rounds:
+        return local
+    last = {}
+    for p, s in local:
+        last[p.split(" (")[0]] = (p, s)
+    return list(last.values())
+
+
+def _status(chi2, dof, p_value, deciding, at_bound, n_parts) -> tuple[str, str]:
     """(status, message).  Status, in order of precedence:
 
-    "failed" (non-finite cost), "not converged" (a local stage stopped
+    "failed" (non-finite cost), "not converged" (a deciding local stage (:func:`_deciding_stages`) stopped
     without meeting its tolerance), "at bound" (a parameter or the scale
     on a bound: its value is the bound's, not the data's), "poor fit" (chi^2
     fails the test below), else "converged".
@@ -777,9 +809,8 @@ def _status(chi2, dof, p_value, ok_stages, at_bound, stages, n_parts) -> tuple[s
     """
     if not math.isfinite(chi2):
         return "failed", "the model could not be evaluated at the optimum (non-finite cost)"
-    if not ok_stages:
-        return "not converged", "; ".join(f"{part}: {s.message}" for part, s in stages
-                                          if s.algorithm in LOCAL_ALGORITHMS.values() and not s.converged)  # fmt: skip
+    if not all(s.converged for _, s in deciding):
+        return "not converged", "; ".join(f"{part}: {s.message}" for part, s in deciding if not s.converged)
     red = chi2 / dof if dof > 0 else math.inf
     if dof > 0:
         from scipy.stats import chi2 as chi2_dist

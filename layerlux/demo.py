@@ -73,6 +73,7 @@ DEFAULTS = dict(
     global_evaluations=None,  # the fit's own defaults
     local_evaluations=None,
     mc_seeds=None,
+    mc_packets=None,
     global_algorithm=None,
 )
 #: a fast run for tests: a coarse mesh, a small picture, a short fit
@@ -84,6 +85,7 @@ QUICK = dict(
     global_evaluations=60,
     local_evaluations=300,
     mc_seeds=2,
+    mc_packets=100_000,  # a third of the fit's default: the quick fit's simulations a third as long
     global_algorithm="none",  # the layered fit's starts cost three short rounds; a quick run starts at the template
 )
 #: the forward model and window of the fit (see the module notes): the fit's defaults (the exact model)
@@ -530,7 +532,7 @@ def _run_stages(stage, out, opts, files_in, truth, capture, mesh, mesh_notes, ca
         warnings.simplefilter("always")
         res = fit_profile(prof, template, free=free, bounds={"thickness": THICKNESS_BOUNDS},
                           global_evaluations=opts["global_evaluations"], local_evaluations=opts["local_evaluations"],
-                          mc_seeds=opts["mc_seeds"], global_algorithm=opts["global_algorithm"], input_path=str(final / "profile.json"), progress=lambda f: report("fit", f, 1.0), **FIT_OPTIONS)  # fmt: skip
+                          mc_seeds=opts["mc_seeds"], mc_packets=opts["mc_packets"], global_algorithm=opts["global_algorithm"], input_path=str(final / "profile.json"), progress=lambda f: report("fit", f, 1.0), **FIT_OPTIONS)  # fmt: skip
     _collect(caught, notes, "fit")
     if not np.all(np.isfinite(res.values)):
         raise ValueError(f"the fit returned non-finite parameters ({res.message})")

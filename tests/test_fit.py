@@ -248,6 +248,9 @@ def test_mc_seeds_is_checked():
     for bad in (0, 65, 2.5, True):
         with pytest.raises(ValueError, match="mc_seeds must be an integer from 1 to 64"):
             fit_profile(prof, mc_seeds=bad)
+    for bad in (9_999, 100_000_001, 3e5, False):
+        with pytest.raises(ValueError, match="mc_packets must be an integer from 10,000 to 100,000,000"):
+            fit_profile(prof, mc_packets=bad)
 
 
 def test_extended_source_on_a_thin_top_layer_warns():

@@ -47,6 +47,7 @@ def test_fit_with_a_template_and_its_free_section(profile_file, tmp_path):
         (["--template", "{nofree}"], "no free parameter"),
         (["--bounds", "sigma_a=0.5,1"], "outside its bounds"),
         (["--free", "sigma_q"], "unknown name"),
+        (["--mc-packets", "5000"], "--mc-packets must be in [10000, 1e+08]"),
     ],
 )
 def test_bad_input_gives_one_line_and_no_output(profile_file, tmp_path, capsys, extra, message):

@@ -11,7 +11,8 @@ from test_fit import HALF, _bins, synthetic_profile
 import layerlux.fit.forward as forward
 from layerlux.acquire.pipeline import appearance_rel_stderr
 from layerlux.fit import FitWarning, fit_profile
-from layerlux.fit.driver import CHI2_P_MIN, chi2_p_value
+from layerlux.fit.driver import _START_TAG, CHI2_P_MIN, _deciding_stages, _status, chi2_p_value
+from layerlux.fit.optimize import Stage
 from layerlux.fit.forward import ForwardModel
 from layerlux.profiles import Layer, LayerStack
 
@@ -37,6 +38,25 @@ def test_the_status_follows_the_chi2_test_and_the_bounds():
     # a bound the truth lies beyond: the fit ends on it and says so
     capped = _fit(prof, bounds={"sigma_s_prime": (0.5, 1.3)})
     assert capped.status == "at bound" and "layers[0].sigma_s_prime" in capped.message
+
+
+def test_a_layered_fits_status_follows_its_last_round():
+    # a round that used up its budget is superseded by the rounds after it (each starts where it ended); an
+    # ordinary fit's every local stage counts, and a start's short stage never does
+    budget = Stage("LM", 120, 5.0, False, "the evaluation budget was used")
+    done = Stage("LM", 40, 4.0, True, "converged")
+    glob = Stage("GN_CRS2_LM", 90, 6.0, False, "global")
+    stages = [("all" + _START_TAG + "4)", budget), ("all", glob), ("all (round 1)", budget), ("all (round 2)", done),
+              ("all (mean of 4 seeds)", done)]  # fmt: skip
+    assert _deciding_stages(stages, rounds=True) == [("all (mean of 4 seeds)", done)]
+    assert _deciding_stages(stages, rounds=False) == [("all (round 1)", budget), ("all (round 2)", done),
+                                                      ("all (mean of 4 seeds)", done)]  # fmt: skip
+    status, _ = _status(250.0, 250, chi2_p_value(250.0, 250), _deciding_stages(stages, True), [], 1)
+    assert status == "converged"
+    status, msg = _status(250.0, 250, chi2_p_value(250.0, 250), _deciding_stages(stages, False), [], 1)
+    assert status == "not converged" and msg == "all (round 1): the evaluation budget was used"
+    # the last round itself out of budget: not converged, whatever came before
+    assert _status(250.0, 250, 0.5, _deciding_stages(stages[:3], True), [], 1)[0] == "not converged"
 
 
 def test_chi2_p_value_is_the_survival_function():

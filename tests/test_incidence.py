@@ -3,7 +3,6 @@ single-scattering tally, the normal-incidence tables (an independent run) and en
 
 import math
 
-import numpy as np
 import pytest
 
 from layerlux.profiles import exact, incidence

@@ -83,6 +83,9 @@ def register(sub) -> None:
                    help="a layered template under the exact model: end the fit on K independent Monte Carlo seeds, "
                         "report their mean, and put their spread in the error bars (default 4; 1: one seed, faster, "
                         "error bars that miss the model's noise)")  # fmt: skip
+    p.add_argument("--mc-packets", type=int, default=None, metavar="N",
+                   help="a layered template under the exact model: Monte Carlo packets per channel of each "
+                        "simulation (default 300000; fewer: faster and noisier, the noise is in the error bars)")
     p.add_argument("--global-evaluations", type=int, metavar="N",
                    help="budget of the global stage per independent part (default: it scales with the number of "
                         "free parameters n, max(60, 30 (n + 1)); raise it when a fit ends in a poor basin)")  # fmt: skip
@@ -164,6 +167,7 @@ def _options(args) -> dict:
     check_range(args.min_snr, "--min-snr", 0.0, 1e6, lo_open=True)
     check_range(args.seed, "--seed", 0, 2**32 - 1)
     check_range(args.mc_seeds, "--mc-seeds", 1, 64)
+    check_range(args.mc_packets, "--mc-packets", 10_000, 100_000_000)
     check_range(args.jobs, "--jobs", 1, 256)
     template, free, bounds = load_template(args.template, args.eta)
     if args.free:
@@ -180,7 +184,7 @@ def _options(args) -> dict:
                 global_algorithm=args.global_algorithm, local_algorithm=args.local_algorithm, r_min_mm=args.r_min,
                 r_max_mm=args.r_max, r_min_mfp="auto" if args.r_min_mfp is None else (args.r_min_mfp or None),
                 min_snr=args.min_snr, seed=args.seed, global_evaluations=args.global_evaluations,
-                local_evaluations=args.max_evaluations, mc_seeds=args.mc_seeds)  # fmt: skip
+                local_evaluations=args.max_evaluations, mc_seeds=args.mc_seeds, mc_packets=args.mc_packets)  # fmt: skip
 
 
 def _fit_one(path: str, options: dict, progress=None):
