@@ -104,6 +104,11 @@ MC_ROUNDS, MC_PINNED_ESS, MC_ROUND_TOL, MC_ROUND_STEP = 8, 0.3, 0.01, 0.005
 MC_SEEDS = 4
 #: the packets a layered fit's simulations may use (below 1e4 a simulation's bins near the beam are mostly empty)
 MC_PACKETS_RANGE = (10_000, 100_000_000)
+#: rounds on the mean of the seeds at most (each simulates the seeds afresh at its start).  A fit's end is judged on
+#: histories simulated afresh there: the reweighted model a round ends on can be far from them (a coat of 0.9 mfp,
+#: benchmarks/fit_layered_exact.py case 1: reduced chi^2 1.14 on the round's histories, data-only chi^2 1165 on 270
+#: bins from four seeds simulated at the same point, the truth's 185), and an optimiser finds such points
+MC_ENSEMBLE_ROUNDS = 3
 #: half-width, in bins, of the running mean that smooths the measured model variance along r
 MODEL_NOISE_HALF_WIDTH = 3
 
@@ -398,7 +403,7 @@ def fit_profile(
     # about half its rounds (they stop once settled) and the seeds' round
     expected = [3.0 * len(parts)]
     if mc_layered:
-        expected[0] = float(len(LAYERED_STARTS) * (global_algorithm == "starts") + MC_ROUNDS // 2 + (mc_seeds > 1))
+        expected[0] = float(len(LAYERED_STARTS) * (global_algorithm == "starts") + MC_ROUNDS // 2 + 2 * (mc_seeds > 1))
 
     def heartbeat() -> None:
         """Between the parts' ends, the bar moves with the evaluations (a saturating guess at the share of this
@@ -484,6 +489,10 @@ def fit_profile(
 
     theta = param.u_to_theta(u)
     model_sigma, model_noise, preds = None, "", None
+    if ensemble:
+        # everything reported (the model, chi^2, the status, the Jacobian, the model's noise) from histories
+        # simulated at the result itself, not from the last round's, reweighted
+        _centre_seeds(fm, param.stack(theta), int(mc_seeds))
     if mc_layered and fm.served_by(param.stack(theta)) == "exact (Monte Carlo)":
         seeds = tuple(range(max(2, int(mc_seeds))))
         model_sigma, preds = _model_noise(fm, param.stack(theta), mask, seeds, of_mean=ensemble)
@@ -687,26 +696,40 @@ def _centred_rounds(u, mask, param, fm, optimise, global_algorithm):
 
 
 def _seed_ensemble(u, mask, param, fm, optimise, k):
-    """The last round of a layered Monte Carlo fit on the mean of ``k`` independent seeds' models.
+    """The last rounds of a layered Monte Carlo fit, on the mean of ``k`` independent seeds' models.
 
-    Each further seed's histories are simulated at ``u`` (seed 0's are centred
-    there by the rounds), ``fm`` is left predicting the mean of the k models
-    (so the reported model, its chi^2 and its Jacobian are the mean's), and one
-    pinned round moves ``u`` to the mean's optimum.  The mean has a k-th of one
+    Each round simulates the k seeds' histories afresh at its start, leaves
+    ``fm`` predicting the mean of the k models (so the reported model, its
+    chi^2 and its Jacobian are the mean's) and moves ``u`` to the pinned mean's
+    optimum; rounds repeat, up to :data:`MC_ENSEMBLE_ROUNDS`, until one moves
+    no coordinate by more than :data:`MC_ROUND_TOL`.  The mean has a k-th of one
     seed's noise variance; :func:`_seed_covariance` puts what is left of it in
     the error bars.
     """
     from layerlux.profiles import layered_mc
 
-    start = param.stack(param.u_to_theta(u))
+    for r in range(MC_ENSEMBLE_ROUNDS):
+        before = param.u_to_theta(u)
+        _centre_seeds(fm, param.stack(before), k)
+        with layered_mc.CACHE.pinned(MC_PINNED_ESS, refuse=True):
+            u = optimise(u, mask, "none", f" (mean of {k} seeds, round {r + 1})", initial_step=MC_ROUND_STEP)
+        if np.max(np.abs(param.u_to_theta(u) - before)) <= MC_ROUND_TOL:
+            break
+    return u
+
+
+def _centre_seeds(fm, stack: LayerStack, k: int) -> None:
+    """Simulate the histories of seeds 0 .. k - 1 afresh at ``stack`` (the cache cleared) and leave ``fm`` predicting
+    the mean of their models."""
+    from layerlux.profiles import layered_mc
+
+    layered_mc.CACHE.clear()
     try:
-        for s in range(1, k):
+        for s in range(k):
             fm.seeds = (s,)
-            fm.predict(start)
+            fm.predict(stack)
     finally:
         fm.seeds = tuple(range(k))
-    with layered_mc.CACHE.pinned(MC_PINNED_ESS, refuse=True):
-        return optimise(u, mask, "none", f" (mean of {k} seeds)", initial_step=MC_ROUND_STEP)
 
 
 def _seed_covariance(J: np.ndarray, preds: np.ndarray, use: np.ndarray, sigma: np.ndarray) -> np.ndarray:
