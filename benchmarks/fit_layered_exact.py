@@ -20,6 +20,7 @@ and its Monte Carlo simulations, against the issue's targets:
   >= 90% of cases, thickness within 10%, fit time <= 60 s on 2 cores.
 
     .venv/bin/python benchmarks/fit_layered_exact.py [--photons N] [--cache DIR] [--out FILE] [--cases 0,2]
+        [--mc-packets N]
 
 Appearances are cached like benchmarks/fit_accuracy.py's (same helpers, same cache folder).
 """
@@ -80,6 +81,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=str(HERE.parent / "out" / "fit_accuracy_cache"))
     ap.add_argument("--out", default=str(HERE / "reports" / "fit_layered_exact.md"))
     ap.add_argument("--cases", default=None, help="comma-separated case numbers (default all)")
+    ap.add_argument("--mc-packets", type=int, default=None,
+                    help="packets per channel of the fit's layered simulations (default: the fit's, 3e5)")
     args = ap.parse_args(argv)
     cache = Path(args.cache)
     cases = _cases()
@@ -97,7 +100,7 @@ def main(argv=None) -> int:
         free = (["0.sigma_a", "0.sigma_s_prime"] if rgb else ["0.sigma_a:shared", "0.sigma_s_prime:shared"]) + [
             "0.thickness", "1.sigma_a", "1.sigma_s_prime"]
         sims0 = layered_mc.CACHE.simulations
-        res, notes, dt = fit(prof, _template(truth), free, bounds={"thickness": (0.01, 5.0)})
+        res, notes, dt = fit(prof, _template(truth), free, bounds={"thickness": (0.01, 5.0)}, mc_packets=args.mc_packets)
         sims = layered_mc.CACHE.simulations - sims0
         coat = truth.layers[0]
         tau = float(np.mean(coat.sigma_t_prime)) * coat.thickness
@@ -133,7 +136,8 @@ def main(argv=None) -> int:
     share = tally["within"] / tally["n"] if tally["n"] else math.nan
     worst_t = max((abs(x) for x in tally["thick"]), default=math.nan)
     head = ["# Two-layer fits with the exact model (layered Monte Carlo histories)", "",
-            f"Made by `benchmarks/fit_layered_exact.py` on {machine()}, {time.time() - t_all:.0f} s in all.", "",
+            f"Made by `benchmarks/fit_layered_exact.py{'' if args.mc_packets is None else f' --mc-packets {args.mc_packets}'}` "
+            f"on {machine()}, {time.time() - t_all:.0f} s in all.", "",
             "| target | measured | met |", "| --- | --- | --- |",
             f"| parameters with sigma < 10% within 2 sigma: >= {100 * TARGETS['within']:.0f}% | "
             f"{tally['within']} of {tally['n']} ({100 * share:.0f}%) | {'yes' if share >= TARGETS['within'] else 'no'} |",
