@@ -71,16 +71,16 @@ CASES = [  # (reduced albedo, eta, g): nodes and points between them
 ]  # fmt: skip
 
 
-def _bin_average(stack, edges, cone_deg):
+def _bin_average(stack, edges, cone_deg, view_deg=0.0):
     """The exact model averaged over each annulus with weight r dr (the first, which holds the 1/r rise of
     the near-beam light, on a geometric grid; the others by a 32-point midpoint rule)."""
     out = np.empty(edges.size - 1)
     rs = np.geomspace(1e-7 * edges[1], edges[1], 600)
-    q = radiance(stack, rs, cone_deg=cone_deg, model="exact")[0]
+    q = radiance(stack, rs, cone_deg=cone_deg, view_deg=view_deg, model="exact")[0]
     out[0] = np.trapezoid(q * rs, rs) / np.trapezoid(rs, rs)
     sub = (np.arange(32) + 0.5) / 32
     rs = (edges[1:-1, None] + np.diff(edges[1:])[:, None] * sub[None, :]).ravel()
-    q = radiance(stack, rs, cone_deg=cone_deg, model="exact")[0].reshape(-1, 32)
+    q = radiance(stack, rs, cone_deg=cone_deg, view_deg=view_deg, model="exact")[0].reshape(-1, 32)
     out[1:] = (q * rs.reshape(-1, 32)).sum(axis=1) / rs.reshape(-1, 32).sum(axis=1)
     return out
 
@@ -119,6 +119,68 @@ def accuracy(lines, photons, seed):
     a = np.array(allerr)
     lines += ["", f"All bins: {a.size}, median {100 * np.median(a):.2f} %, 95th percentile {100 * np.percentile(a, 95):.2f} %, "
               f"worst {100 * np.max(a):.2f} %.", ""]  # fmt: skip
+
+
+#: exit-angle bins of the view section, degrees (the reference's uniform 10-degree bins that hold them)
+VIEW_BINS = ((0, 10), (20, 30), (40, 50), (50, 60))
+
+
+def _bin_average_view(stack, edges, lo_deg, hi_deg, nodes=4):
+    """The model averaged over an exit-angle bin [lo, hi] with the projected-solid-angle weight cos sin dtheta
+    (Gauss-Legendre in sin^2 theta, where that weight is uniform) and over each annulus with weight r dr."""
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    s2 = math.sin(math.radians(lo_deg)) ** 2 + 0.5 * (x + 1.0) * (math.sin(math.radians(hi_deg)) ** 2
+                                                                  - math.sin(math.radians(lo_deg)) ** 2)  # fmt: skip
+    out = 0.0
+    for s2k, wk in zip(s2, w):
+        view = math.degrees(math.asin(math.sqrt(s2k)))
+        out = out + 0.5 * wk * _bin_average(stack, edges, 0.0, view_deg=view)
+    return out
+
+
+def views(lines, photons, seed):
+    """Q at views 0-60 degrees against the independent Monte Carlo, 10-degree exit bins."""
+    lines += [
+        f"## 2b. Views 0-60 degrees against the independent Monte Carlo ({photons:.3g} packets per case, seed {seed})", "",
+        "Q = pi L / P in 10-degree exit-angle bins (the model averaged over the bin with the projected-solid-angle "
+        "weight, 4 Gauss nodes in sin^2 theta); radial bins of 0.1 transport mean free path from 0.05 to 30 mfp (or "
+        "12 diffusion lengths), where the reference's standard error is under 1 %. Target (issue #14): median <= 2 %, "
+        "worst <= 5 %.", "",
+        "| a' | eta | g | " + " | ".join(f"{a}-{b} deg: bins, median, worst" for a, b in VIEW_BINS) + " |",
+        "| --- | --- | --- | " + " | ".join("---" for _ in VIEW_BINS) + " |",
+    ]  # fmt: skip
+    per_bin = {b: [] for b in VIEW_BINS}
+    for ap, eta, g in CASES:
+        stack = _stack(ap, eta, g)
+        st_tr = math.sqrt(3.0 * (1.0 - ap))
+        r_max = min(30.0, 12.0 / max(st_tr, 1e-3))
+        n_r = max(10, int(round(r_max / 0.1)))
+        t0 = time.time()
+        res = montecarlo.simulate(stack, photons, seed=seed, r_max_mm=r_max, n_r=n_r, n_theta=9)
+        L, Le = res.radiance("R")
+        cells = []
+        for lo, hi in VIEW_BINS:
+            j = lo // 10
+            qmc, qe = math.pi * L[0, :, j], math.pi * Le[0, :, j]
+            qx = _bin_average_view(stack, res.r_edges_mm, lo, hi)
+            ok = (qe < 0.01 * qmc) & (res.r_mm >= 0.05) & (qmc > 0)
+            rel = np.abs(qx[ok] / qmc[ok] - 1.0)
+            per_bin[(lo, hi)].extend(rel.tolist())
+            cells.append(f"{ok.sum()}, {100 * np.median(rel):.2f} %, {100 * np.max(rel):.2f} %" if ok.any() else "0, -, -")
+        lines.append(f"| {ap:g} | {eta:g} | {g:g} | " + " | ".join(cells) + " |")
+        print(lines[-1], f"({time.time() - t0:.0f} s)", flush=True)
+    lines.append("")
+    allerr = []
+    for (lo, hi), errs in per_bin.items():
+        a = np.array(errs)
+        allerr.extend(errs)
+        if a.size:
+            lines.append(f"- {lo}-{hi} degrees: {a.size} bins, median {100 * np.median(a):.2f} %, 95th percentile "
+                         f"{100 * np.percentile(a, 95):.2f} %, worst {100 * np.max(a):.2f} %")  # fmt: skip
+    a = np.array(allerr)
+    if a.size:
+        lines += [f"- all: {a.size} bins, median {100 * np.median(a):.2f} %, 95th percentile "
+                  f"{100 * np.percentile(a, 95):.2f} %, worst {100 * np.max(a):.2f} %", ""]  # fmt: skip
 
 
 def interpolation(lines, check_run):
@@ -245,6 +307,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=2027)
     ap.add_argument("--check-run", help="a g*.npz run of scripts/make_halfspace_tables.py at a g between nodes")
     ap.add_argument("--quick", action="store_true", help="speed, interpolation and the map only")
+    ap.add_argument("--views-only", action="store_true",
+                    help="section 2b alone (views 0-60 degrees), written to views.md in --out")
     ap.add_argument("--speed-only", action="store_true",
                     help="section 1 alone, written to speed.md in --out (README.md is left as it is)")
     args = ap.parse_args(argv)
@@ -257,6 +321,15 @@ def main(argv=None):
              "`benchmarks/bench_exact.py`.", "",
              f"Tables: g nodes {tab.g.tolist()}, index nodes {tab.etas.tolist()}; "
              + ", ".join(f"g {p['g']:g}: {p['packets']:.3g} packets" for p in tab.provenance["per_g"]) + ".", ""]  # fmt: skip
+    if args.views_only:
+        lines[0] = "# The exact half-space model: views 0-60 degrees"
+        lines[2] = lines[2].replace("`benchmarks/bench_exact.py`",
+                                    f"`benchmarks/bench_exact.py --views-only --photons {args.photons}`")
+        views(lines, args.photons, args.seed)
+        lines.append(f"Report made in {time.time() - t0:.0f} s.")
+        (out / "views.md").write_text("\n".join(lines) + "\n")
+        print("\n".join(lines))
+        return
     speed(lines)
     if args.speed_only:
         lines[0] = "# The exact half-space model: speed"
