@@ -489,10 +489,19 @@ def fit_profile(
 
     theta = param.u_to_theta(u)
     model_sigma, model_noise, preds = None, "", None
+    end_check = None
     if ensemble:
         # everything reported (the model, chi^2, the status, the Jacobian, the model's noise) from histories
         # simulated at the result itself, not from the last round's, reweighted
+        last_chi2 = float(sum(st.cost for _, st in _deciding_stages(stages, True)))
         _centre_seeds(fm, param.stack(theta), int(mc_seeds))
+        data_only = Objective(fm, param, profile, mask, channels=tuple(sorted(touched)))
+        fresh_chi2 = data_only.cost(theta)
+        end_check = {"last_round_chi2": last_chi2, "fresh_chi2": fresh_chi2}
+        if fresh_chi2 > last_chi2 + 3.0 * math.sqrt(2.0 * max(data_only.n_data, 1)):
+            start_notes.append(f"the last round's reweighted model gave chi^2 {last_chi2:.1f} at the result, histories "
+                               f"simulated there give {fresh_chi2:.1f} (the data's error bars alone): the round "
+                               "followed the reweighting's noise; the status is the fresh histories'")  # fmt: skip
     if mc_layered and fm.served_by(param.stack(theta)) == "exact (Monte Carlo)":
         seeds = tuple(range(max(2, int(mc_seeds))))
         model_sigma, preds = _model_noise(fm, param.stack(theta), mask, seeds, of_mean=ensemble)
@@ -596,6 +605,8 @@ def fit_profile(
         "source": source,
         "eta_source": eta_source,
     }
+    if end_check is not None:
+        prov["mc_end"] = end_check
     if model_part is not None:
         # each coordinate's 1-sigma from the model's noise alone (ln units for a log coordinate), in the total above
         prov["mc_seeds"] = {"seeds": int(mc_seeds), "model_noise_sigma": dict(zip(labels, map(float, np.sqrt(np.diag(model_part)))))}

@@ -207,6 +207,11 @@ def test_layered_exact_fit_recovers_the_thickness_and_counts_its_own_noise():
     assert "mean of 2 independent layered Monte Carlo models" in res.model_noise
     noise = res.provenance["mc_seeds"]["model_noise_sigma"]
     assert res.provenance["mc_seeds"]["seeds"] == 2 and set(noise) == set(res.labels)
+    # the reported chi^2 is from histories simulated at the result: data-only chi^2 there is recorded beside the
+    # last round's, and the reported one (the model's noise added to the error bars) cannot exceed it
+    end = res.provenance["mc_end"]
+    assert math.isfinite(end["fresh_chi2"]) and math.isfinite(end["last_round_chi2"])
+    assert res.chi2 <= end["fresh_chi2"] * (1 + 1e-9)
     # the model's share of the thickness's error bar (ln units) is part of it, and not nothing
     assert 0.0 < noise["layers[0].thickness"] * d0 <= res.error("layers[0].thickness") * 1.0001
     # the model's noise (measured from the seeds) accounts for most of the misfit against its own noisy profile:
