@@ -81,7 +81,7 @@ STARTS_JACOBIANS = 6
 #: trust region (under MC_PINNED_ESS a start's short round stayed near its start, and the comparison between
 #: starts was between near-template points); its end is then judged on histories simulated afresh there.
 #: On the four captures of benchmarks/fit_layered_exact.py: 16 of 27 well-determined parameters within 2 sigma,
-#: thickness -54 / +16 / -44 / +2% (starts under the trust region: 5 of 27, -80 / +280 / +18 / +1%)
+#: thickness -54 / +16 / -39 / +3% (starts under the trust region: 5 of 27, -80 / +280 / +18 / +1%)
 STARTS_PINNED_ESS = 0.05
 #: the rise of chi^2 within which another start's end counts as just as good: a 3-sigma move of one coordinate
 AMBIGUOUS_DCHI2 = 9.0
