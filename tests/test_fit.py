@@ -201,7 +201,7 @@ def test_layered_exact_fit_recovers_the_thickness_and_counts_its_own_noise():
     prof = synthetic_profile(truth, noise=0.01)
     tmpl = LayerStack((Layer(0.01, 3.0, 1.4, 1.0, name="coat"), truth.layers[1]))
     res = quiet_fit(prof, tmpl, free=["thickness", "0.sigma_s_prime:shared"], bounds={"thickness": (0.02, 5.0)},
-                    mc_seeds=2)  # two seeds keep the test short; the default is MC_SEEDS
+                    mc_seeds=2, global_algorithm="none")  # short: two seeds (default MC_SEEDS), no starts (tested below)
     assert res.radiance_model == "exact" and "Monte Carlo" in res.provenance["forward_model"]
     d0 = res.value("layers[0].thickness")
     assert "mean of 2 independent layered Monte Carlo models" in res.model_noise
@@ -240,6 +240,20 @@ def test_seed_covariance_is_the_linear_propagation_of_the_seeds_spread():
     d = delta - delta.mean(axis=0)
     np.testing.assert_allclose(C, d.T @ d / (K * (K - 1)), rtol=1e-9, atol=1e-15)
     assert _seed_covariance(J, preds[:1], use, sigma).shape == (2, 2) and not _seed_covariance(J, preds[:1], use, sigma).any()
+
+
+def test_the_starts_run_from_three_thicknesses_and_the_best_goes_on():
+    # the coat 4x as thick as the template's: the starts (0.25, 1 and 4 x the template's thickness) each run a
+    # short round, and the fit goes on from the best to the truth
+    from layerlux.fit.driver import _START_TAG, LAYERED_STARTS
+
+    truth = LayerStack((Layer([0.01, 0.01, 0.01], [3.0, 3.0, 3.0], 1.4, 0.4, name="coat"), preset_layer("skin1").replace(eta=1.4)))
+    prof = synthetic_profile(truth, noise=0.01)
+    tmpl = LayerStack((truth.layers[0].replace(thickness=0.1), truth.layers[1]))
+    res = quiet_fit(prof, tmpl, free=["thickness"], bounds={"thickness": (0.02, 5.0)}, mc_seeds=1, mc_packets=100_000)
+    tags = sorted({float(p.split(_START_TAG)[1].rstrip(")")) for p, _ in res.stages if _START_TAG in p})
+    assert tags == sorted(LAYERED_STARTS)
+    assert res.value("layers[0].thickness") == pytest.approx(0.4, rel=0.1), res.message
 
 
 def test_thickness_starts_are_for_layered_exact_fits_only():
