@@ -85,6 +85,21 @@ def _bin_average(stack, edges, cone_deg, view_deg=0.0):
     return out
 
 
+def _reference(stack, ap, photons, seed, n_theta):
+    """The independent Monte Carlo run of a case: (result, L, L_stderr) with uniform radial bins of 0.1 transport
+    mean free path (sigma_t' = 1 mm^-1, so mm are mfp) out to 30 mfp or 12 diffusion lengths, n_theta exit bins."""
+    st_tr = math.sqrt(3.0 * (1.0 - ap))
+    r_max = min(30.0, 12.0 / max(st_tr, 1e-3))
+    n_r = max(10, int(round(r_max / 0.1)))
+    res = montecarlo.simulate(stack, photons, seed=seed, r_max_mm=r_max, n_r=n_r, n_theta=n_theta)
+    return (res, *res.radiance("R"))
+
+
+def _compared(res, qmc, qe):
+    """The bins compared: from 0.05 mfp out, where the reference holds light with a standard error under 1 %."""
+    return (qe < 0.01 * qmc) & (res.r_mm >= 0.05) & (qmc > 0)
+
+
 def accuracy(lines, photons, seed):
     lines += [
         f"## 2. Against the independent Monte Carlo ({photons:.3g} packets per case, seed {seed})", "",
@@ -97,16 +112,11 @@ def accuracy(lines, photons, seed):
     allerr = []
     for ap, eta, g in CASES:
         stack = _stack(ap, eta, g)
-        # sigma_t' = 1 mm^-1, so mm are transport mean free paths; the MC bins uniformly: 0.1 mfp
-        st_tr = math.sqrt(3.0 * (1.0 - ap))
-        r_max = min(30.0, 12.0 / max(st_tr, 1e-3))
-        n_r = max(10, int(round(r_max / 0.1)))
         t0 = time.time()
-        res = montecarlo.simulate(stack, photons, seed=seed, r_max_mm=r_max, n_r=n_r, n_theta=3)
-        L, Le = res.radiance("R")
+        res, L, Le = _reference(stack, ap, photons, seed, n_theta=3)
         qmc, qe = math.pi * L[0, :, 0], math.pi * Le[0, :, 0]
         qx = _bin_average(stack, res.r_edges_mm, 30.0)
-        ok = (qe < 0.01 * qmc) & (res.r_mm >= 0.05) & (qmc > 0)
+        ok = _compared(res, qmc, qe)
         rel = np.abs(qx[ok] / qmc[ok] - 1.0)
         dip = float(normal_transmittance(eta)) * reflectance(stack, res.r_mm[ok], model="diffusion")[0]
         dip_err = np.median(np.abs(dip / qmc[ok] - 1.0)) if ok.any() else math.nan
@@ -152,18 +162,14 @@ def views(lines, photons, seed):
     per_bin = {b: [] for b in VIEW_BINS}
     for ap, eta, g in CASES:
         stack = _stack(ap, eta, g)
-        st_tr = math.sqrt(3.0 * (1.0 - ap))
-        r_max = min(30.0, 12.0 / max(st_tr, 1e-3))
-        n_r = max(10, int(round(r_max / 0.1)))
         t0 = time.time()
-        res = montecarlo.simulate(stack, photons, seed=seed, r_max_mm=r_max, n_r=n_r, n_theta=9)
-        L, Le = res.radiance("R")
+        res, L, Le = _reference(stack, ap, photons, seed, n_theta=9)
         cells = []
         for lo, hi in VIEW_BINS:
             j = lo // 10
             qmc, qe = math.pi * L[0, :, j], math.pi * Le[0, :, j]
             qx = _bin_average_view(stack, res.r_edges_mm, lo, hi)
-            ok = (qe < 0.01 * qmc) & (res.r_mm >= 0.05) & (qmc > 0)
+            ok = _compared(res, qmc, qe)
             rel = np.abs(qx[ok] / qmc[ok] - 1.0)
             per_bin[(lo, hi)].extend(rel.tolist())
             cells.append(f"{ok.sum()}, {100 * np.median(rel):.2f} %, {100 * np.max(rel):.2f} %" if ok.any() else "0, -, -")

@@ -7,3 +7,6 @@ GLOBAL_ALGORITHMS = {"crs2": "GN_CRS2_LM", "mlsl": "GN_MLSL_LDS", "direct": "GN_
 LOCAL_ALGORITHMS = {"bobyqa": "LN_BOBYQA", "sbplx": "LN_SBPLX", "lbfgs": "LD_LBFGS", "slsqp": "LD_SLSQP", "lm": "LM"}
 #: default lowest signal-to-noise ratio of a bin that is fitted
 MIN_SNR = 3.0
+#: the packets per channel a layered fit's Monte Carlo simulations may use (below 1e4 a simulation's bins near the
+#: beam are mostly empty)
+MC_PACKETS_RANGE = (10_000, 100_000_000)

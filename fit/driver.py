@@ -44,6 +44,7 @@ from layerlux.acquire.radial import RadialProfile
 from layerlux.profiles.layer import Layer, LayerStack
 from layerlux.profiles.layered_mc import FewEffective
 
+from .choices import MC_PACKETS_RANGE
 from .forward import RADIANCE_MODELS, SOURCES, ForwardModel
 from .objective import GLOBAL_LOG_FLOOR, MIN_SNR, Objective, select_bins
 from .optimize import GLOBAL_ALGORITHMS, LM_REFUSED, LOCAL_ALGORITHMS, minimise
@@ -102,8 +103,6 @@ MC_ROUNDS, MC_PINNED_ESS, MC_ROUND_TOL, MC_ROUND_STEP = 8, 0.3, 0.01, 0.005
 #: 3% error bar, because the histories' noise is smooth along r (a fit follows it) and is shared by the data bins
 #: one Monte Carlo bin feeds (so it is not the independent per-bin noise chi^2 assumes)
 MC_SEEDS = 4
-#: the packets a layered fit's simulations may use (below 1e4 a simulation's bins near the beam are mostly empty)
-MC_PACKETS_RANGE = (10_000, 100_000_000)
 #: rounds on the mean of the seeds at most (each simulates the seeds afresh at its start).  A fit's end is judged on
 #: histories simulated afresh there: the reweighted model a round ends on can be far from them (a coat of 0.9 mfp,
 #: benchmarks/fit_layered_exact.py case 1: reduced chi^2 1.14 on the round's histories, data-only chi^2 1165 on 270

@@ -10,7 +10,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from layerlux.fit.choices import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS, MIN_SNR
+from layerlux.fit.choices import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS, MC_PACKETS_RANGE, MIN_SNR
 from layerlux.profiles.choices import RADIANCE_MODELS, SOURCES
 
 from ._common import Outputs, Progress, atomic_path, check_range
@@ -167,7 +167,7 @@ def _options(args) -> dict:
     check_range(args.min_snr, "--min-snr", 0.0, 1e6, lo_open=True)
     check_range(args.seed, "--seed", 0, 2**32 - 1)
     check_range(args.mc_seeds, "--mc-seeds", 1, 64)
-    check_range(args.mc_packets, "--mc-packets", 10_000, 100_000_000)
+    check_range(args.mc_packets, "--mc-packets", *MC_PACKETS_RANGE)
     check_range(args.jobs, "--jobs", 1, 256)
     template, free, bounds = load_template(args.template, args.eta)
     if args.free:
