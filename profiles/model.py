@@ -183,11 +183,16 @@ def grid_profiles(stack: LayerStack, r_mm=None, *, method: str = "qfht", layer_m
         return r_grid, R, np.zeros_like(R)
     plan = HankelPlan(r_grid, method=method)
     total = add_all(_layer_transforms(eff, plan.k, layer_model))
-    R, lost = _clip_negative(r_grid, plan.inverse(total.R_down))
+    # the top layer's own thin-layer reflection is a Gaussian in closed form: inverted analytically, it leaves
+    # the transform the rest of the profile, whose dynamic range it can hold (see _top_thin_reflection)
+    amp, width = _top_thin_reflection(eff, layer_model)
+    R_rest = total.R_down - amp[:, None] * np.exp(-0.5 * (width * plan.k) ** 2)[None, :]
+    R, lost = _clip_negative(r_grid, _cut_floor(plan.inverse(R_rest)))
+    R = R + amp[:, None] * np.exp(-0.5 * (r_grid / width) ** 2)[None, :] / (2.0 * np.pi * width**2)
     if eff[-1][0].semi_infinite:  # nothing comes out of the bottom
         T = np.zeros_like(R)
     else:
-        T, lost_T = _clip_negative(r_grid, plan.inverse(total.T_down))
+        T, lost_T = _clip_negative(r_grid, _cut_floor(plan.inverse(total.T_down)))
         lost = max(lost, lost_T)
     if lost > NEGATIVE_LOBE_WARN:
         warnings.warn(
@@ -206,6 +211,51 @@ class ProfileValidityWarning(UserWarning):
 
 #: fraction of a profile's energy in negative lobes above which a warning is given
 NEGATIVE_LOBE_WARN = 1e-3
+
+
+def _top_thin_reflection(eff, layer_model: str) -> tuple[np.ndarray, float]:
+    """(amplitude (3,), width sigma mm) of the top layer's own reflection in the two-flux thin-layer model:
+    its share (1 - diffusion weight) of R_d exp(-(d k)^2 / 8), a Gaussian of sigma d / 2 in space.
+
+    A coat of 0.01 mm puts about 1e4 R_d / mm^2 at the beam; over a base that
+    hardly absorbs (sigma_a / sigma_s' ~ 1e-6) the diffuse body is 1e9 below
+    it, at the transform's floor, and was lost (a tenth of the energy).  Zero
+    amplitude when the top layer is semi-infinite or the multipole's alone.
+    """
+    layer, eta_top, eta_bottom = eff[0]
+    if layer.semi_infinite or layer_model == "diffusion":
+        return np.zeros(3), 1.0
+    w = np.zeros(3) if layer_model == "thin" else thin_layer.diffusion_weight(layer)
+    if np.all(w >= 1):
+        return np.zeros(3), 1.0
+    Rd, _ = thin_layer.totals(layer, eta_top=eta_top, eta_bottom=eta_bottom, collimated=True, from_top=True)
+    return (1.0 - w) * Rd, 0.5 * layer.thickness
+
+
+#: the inverse transform's error floor relative to a profile's peak (QFHT, linear kernel: ~1e-10 measured)
+TRANSFORM_FLOOR = 1e-9
+
+
+def _cut_floor(f: np.ndarray) -> np.ndarray:
+    """Zero each profile beyond the first radius (outward of its peak) where it falls under the transform's
+    floor, :data:`TRANSFORM_FLOOR` of its peak.
+
+    Beyond it the inverse transform returns its own error, a plateau of about
+    1e-10 of the peak out to the grid's end, which 2 pi r dr weights by r^2:
+    a 0.5 mm coat with sigma_a 2e-5 mm^-1 over skin (a grid to 5000 mm) drew
+    2-12% of its energy from that plateau.  What is cut is below the floor,
+    so it cannot be told from the error anyway.
+    """
+    f = np.array(f, dtype=float, copy=True)
+    peak = np.max(np.abs(f), axis=-1)
+    top = np.argmax(np.abs(f), axis=-1)
+    for c in range(f.shape[0]):
+        if peak[c] <= 0:
+            continue
+        below = np.nonzero(np.abs(f[c, top[c]:]) < TRANSFORM_FLOOR * peak[c])[0]
+        if below.size:
+            f[c, top[c] + below[0]:] = 0.0
+    return f
 
 
 def _clip_negative(r_grid: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, float]:

@@ -109,6 +109,33 @@ def test_profile_integrates_to_total(name):
     np.testing.assert_allclose(2 * np.pi * np.trapezoid(r * R, r, axis=1), total_reflectance(stack), rtol=2e-3)
 
 
+def _grid_energy(stack, layer_model="auto"):
+    from layerlux.profiles.model import grid_profiles
+
+    r, R, _ = grid_profiles(stack, layer_model=layer_model)
+    return np.trapezoid(2 * np.pi * r**2 * R, np.log(r), axis=1)
+
+
+@pytest.mark.parametrize("layer_model", ["auto", "thin"])
+def test_far_tail_carries_no_transform_floor(layer_model):
+    # a 0.5 mm coat that hardly absorbs (sigma_a 2e-5 mm^-1) over skin: the grid reaches 40 diffusion lengths
+    # of the coat (5000 mm), where the inverse transform returns only its ~1e-10 floor; weighted by r^2 that
+    # plateau gave the profile 5.5 / 9 / 12% more energy than the total.  0.5%: the issue's bound.
+    stack = LayerStack((Layer([2e-5] * 3, [1.0] * 3, 1.4, 0.5), preset_layer("skin1")))
+    total = total_reflectance(stack, layer_model=layer_model)
+    np.testing.assert_allclose(_grid_energy(stack, layer_model), total, rtol=5e-3)
+
+
+@pytest.mark.parametrize("layer_model", ["auto", "thin"])
+def test_thin_coat_spike_does_not_hide_the_base(layer_model):
+    # a 0.012 mm coat puts ~1e4 R_d / mm^2 at the beam; the base (sigma_a / sigma_s' 1.7e-7) spreads its light
+    # over metres, 1e9 below that spike, at the transform's floor: its tenth of the energy was lost until the
+    # coat's own Gaussian was inverted in closed form.  0.5%: the issue's bound.
+    stack = LayerStack((Layer([1.46e-5] * 3, [7.24] * 3, 1.99, 0.0122), Layer([1.92e-8] * 3, [0.112] * 3, 1.35, math.inf)))
+    total = total_reflectance(stack, layer_model=layer_model)
+    np.testing.assert_allclose(_grid_energy(stack, layer_model), total, rtol=5e-3)
+
+
 def test_single_half_space_is_the_dipole():
     layer = preset_layer("skimmilk")
     r = np.linspace(0, 30, 301)
