@@ -332,20 +332,34 @@ def models_used(stack: LayerStack, model: str = "auto", *, tolerance: float = DE
     exceeds 5e7 scattering events per channel (1e9 for "exact"), or a
     semi-infinite bottom layer does not absorb in some channel (its packets
     would never end): then ``"diffusion (<why>)"``.  ``"diffusion"`` when it
-    was asked for.  ``tolerance`` is validated; no fast model is yet measured
-    to be within 2% anywhere, so it does not change the choice.
+    was asked for.
+
+    ``tolerance`` (under "auto"): a half-space inside the tables' range is
+    served by diffusion, ``"diffusion (measured error N% <= tolerance)"``,
+    when diffusion's measured error for it (:mod:`layerlux.profiles.diffusion_error`:
+    the worst radius band's median error of Q, interpolated on a map) is
+    within ``tolerance`` in every channel.  The map's smallest entry is about
+    44% (near the beam, at any albedo), so below that tolerance the choice is
+    always exact.  Stacks of several layers have no map and keep the Monte Carlo.
     """
     _check_model(model, tolerance)
-    return _served_by(effective_layers(as_stack(stack)), model)
+    return _served_by(effective_layers(as_stack(stack)), model, tolerance)
 
 
-def _served_by(eff, model: str) -> list[list[str]]:
-    """:func:`models_used` of the effective layers ``eff``, for a model name already checked."""
+def _served_by(eff, model: str, tolerance: float = DEFAULT_TOLERANCE) -> list[list[str]]:
+    """:func:`models_used` of the effective layers ``eff``, for a model name and tolerance already checked."""
     if model == "diffusion":
         return [["diffusion"] * 3 for _ in eff]
     if len(eff) == 1 and eff[0][0].semi_infinite:
         layer, eta_top, _ = eff[0]
         if _exact.in_range(eta_top, layer.g):
+            if model == "auto":
+                from . import diffusion_error
+
+                if tolerance >= diffusion_error.smallest_error():
+                    err = diffusion_error.half_space_error(eta_top, layer.sigma_s_prime / layer.sigma_t_prime, layer.g)
+                    if np.all(err <= tolerance):
+                        return [[f"diffusion (measured error {100 * err.max():.0f}% <= tolerance)"] * 3]
             return [["exact (tables)"] * 3]
     why = _mc_refusal(eff, model)
     name = "exact (Monte Carlo)" if why is None else f"diffusion ({why})"
@@ -378,7 +392,7 @@ def _exact_layer(stack: LayerStack, model: str, tolerance: float):
     None is warned when "exact" was asked for.  ``model`` and ``tolerance`` are checked by the public callers.
     """
     eff = effective_layers(as_stack(stack))
-    used = _served_by(eff, model)[0][0]
+    used = _served_by(eff, model, tolerance)[0][0]
     if used == "exact (tables)":
         layer, eta_top, _ = eff[0]
         return "tables", layer, eta_top

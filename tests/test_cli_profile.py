@@ -84,3 +84,12 @@ def test_basis_overlay(tmp_path):
     assert e_basis == pytest.approx(e_exact, rel=3e-3)
     bad = run("profile", str(SAMPLE), "--basis", "0")
     assert bad.returncode == 2 and "--basis" in bad.stderr
+
+
+def test_tolerance_picks_diffusion_where_its_measured_error_allows(tmp_path):
+    # skim milk is a high-albedo half-space: diffusion's measured error (the shipped map) is ~60% near the beam
+    exact_run = run("profile", "--preset", "skimmilk")
+    loose = run("profile", "--preset", "skimmilk", "--tolerance", "0.95")
+    assert exact_run.returncode == 0 and loose.returncode == 0, loose.stderr
+    assert "model: layer 1: exact (tables)" in exact_run.stdout
+    assert "model: layer 1: diffusion (measured error" in loose.stdout

@@ -38,7 +38,9 @@ def register(sub) -> None:
                    help="exact (radiative transfer: the tabulated Monte Carlo of a half-space), diffusion (dipole, "
                    "multipole, thin layer), or auto (exact where it exists; default)")  # fmt: skip
     p.add_argument("--tolerance", type=float, default=0.02, metavar="REL",
-                   help="relative error a model may have for --model auto (default 0.02)")  # fmt: skip
+                   help="relative error a model may have for --model auto (default 0.02): a half-space is drawn by "
+                   "diffusion where its measured error is within it (>= 44%% near the beam at any albedo, so "
+                   "below that auto stays exact)")  # fmt: skip
     p.add_argument("--view-deg", type=float, metavar="DEG",
                    help="also write and plot Q(r) = pi L / P towards a camera at this angle from the normal")  # fmt: skip
     p.add_argument("--compare", action="store_true",
