@@ -218,12 +218,13 @@ def _effective(idx: np.ndarray, w: np.ndarray, B: int) -> np.ndarray:
 
 @numba.njit(cache=True)
 def _reweigh_kernel(side, simple, bin_index, r_mm, rho, n, length, w0, mu, sigma_s0, sigma_t0, sigma_s, sigma_t,
-                    lam, dln, n_bins, n_photons, win_lo, win_hi, top, s2_top, bot, s2_bot):  # fmt: skip
+                    lam, dln, n_bins, n_photons, win_lo, win_hi, win_nmin, top, s2_top, bot, s2_bot):  # fmt: skip
     """One pass over the exits: the weight ratio at (sigma_s, sigma_t, lam), where each exit lands, the tallies.
 
     Fills ``top`` (B, M + K) with the mass per moment of mu (M = N_MOMENTS) and,
     in its last K columns, the mass leaving with an exit cosine in each window
-    [win_lo[k], win_hi[k]] (a camera's directions), ``s2_top`` with the sum
+    [win_lo[k], win_hi[k]] (a camera's directions) after at least win_nmin[k]
+    scatterings in all, ``s2_top`` with the sum
     of squared weights per bin, ``bot`` / ``s2_bot`` the same at the bottom face
     (all per incident photon); returns (sum w, sum w^2, sum w0, sum w0^2) over the
     tallied exits (the effective sample size's).  The same arithmetic as
@@ -285,8 +286,11 @@ def _reweigh_kernel(side, simple, bin_index, r_mm, rho, n, length, w0, mu, sigma
                 if b != 0.0:
                     top[j + 1, k] += b * m
                 m *= mu[e]
+            events = 0
+            for i in range(L):
+                events += n[e, i]
             for k in range(K):
-                if win_lo[k] <= mu[e] <= win_hi[k]:
+                if win_lo[k] <= mu[e] <= win_hi[k] and events >= win_nmin[k]:
                     top[j, M + k] += a
                     if b != 0.0:
                         top[j + 1, M + k] += b
@@ -348,17 +352,24 @@ class Histories:
     #: thicknesses it is reweighted to (a decision by the reweighted counts would jump where one crosses a threshold)
     count_top0: np.ndarray | None = None
     count_bot0: np.ndarray | None = None
-    #: per camera window (mu_lo, mu_hi): which bins hold exits inside it at the simulated coefficients
+    #: per camera window (mu_lo, mu_hi, n_min): the effective exits per bin inside it at the simulated coefficients
     window_bins0: dict = field(default_factory=dict)
 
-    def window_presence(self, window: tuple[float, float]) -> np.ndarray:
-        """(B,) bool: the bins in which the run itself has at least :data:`MIN_BIN_COUNT` effective exits inside
-        ``window`` (computed once per window)."""
-        key = (float(window[0]), float(window[1]))
+    def window_counts(self, window) -> np.ndarray:
+        """(B,) effective exits per bin inside ``window`` (:func:`camera_window`) at the simulated coefficients
+        (computed once per window; fixed per run, as :attr:`count_top0` is)."""
+        key = (float(window[0]), float(window[1]), int(window[2]) if len(window) > 2 else 1)
         if key not in self.window_bins0:
             sel = (self.side == 0) & ~self.simple & (self.mu >= key[0]) & (self.mu <= key[1])
-            self.window_bins0[key] = _effective(self.bin_index[sel], self.w0[sel], self.r_edges_mm.size - 1) >= MIN_BIN_COUNT
+            if key[2] > 1:
+                sel &= self.n.sum(axis=1) >= key[2]
+            self.window_bins0[key] = _effective(self.bin_index[sel], self.w0[sel], self.r_edges_mm.size - 1)
         return self.window_bins0[key]
+
+    def window_presence(self, window) -> np.ndarray:
+        """(B,) bool: the bins in which the run itself has at least :data:`MIN_BIN_COUNT` effective exits inside
+        ``window``."""
+        return self.window_counts(window) >= MIN_BIN_COUNT
 
     def scale_of(self, thickness: np.ndarray) -> np.ndarray:
         """Per layer, the factor lambda = d / d0 that maps these histories onto thicknesses d (1 for a half-space)."""
@@ -414,9 +425,10 @@ class Histories:
         """(top, bottom, their effective counts, relative ESS) at coefficients (sigma_s, sigma_t) and thicknesses
         scaled by ``scale``: :meth:`ratio`, :meth:`placement`, :meth:`tallies` and :meth:`relative_ess` in one
         compiled pass (what a fit evaluation costs).  ``windows``: (mu_lo, mu_hi) ranges of the exit cosine in air
-        whose masses are tallied as extra columns of ``top`` after the N_MOMENTS moments."""
+        whose masses are tallied as extra columns of ``top`` after the N_MOMENTS moments, or (mu_lo, mu_hi, n_min):
+        only exits after at least n_min scatterings in all (:func:`camera_window`)."""
         B = self.r_edges_mm.size - 1
-        win = np.array([w for w in windows], float).reshape(-1, 2)
+        win = np.array([tuple(w) + (1,) * (3 - len(w)) for w in windows], float).reshape(-1, 3)
         lam = np.ones(self.sigma_s0.size) if scale is None else np.asarray(scale, float)
         dln = math.log(self.r_edges_mm[2] / self.r_edges_mm[1])
         top = np.zeros((B, N_MOMENTS + win.shape[0]))
@@ -427,7 +439,8 @@ class Histories:
                                            self.length_mm, self.w0, self.mu, self.sigma_s0, self.sigma_t0,
                                            np.asarray(sigma_s, float), np.asarray(sigma_t, float), lam, dln, B,
                                            float(self.n_photons), np.ascontiguousarray(win[:, 0]),
-                                           np.ascontiguousarray(win[:, 1]), top, s2t, bot, s2b)  # fmt: skip
+                                           np.ascontiguousarray(win[:, 1]), win[:, 2].astype(np.int64), top, s2t, bot,
+                                           s2b)  # fmt: skip
         ess = (sw * sw / sw2) / (s0 * s0 / s02) if sw2 > 0 and s02 > 0 else 0.0
         with np.errstate(invalid="ignore", divide="ignore"):
             n_top = np.where(s2t > 0, top[:, 0] ** 2 / s2t, 0.0)
@@ -507,7 +520,8 @@ def _compile() -> None:
     o = np.ones(1)
     _reweigh_kernel(np.zeros(E, np.int8), np.zeros(E, np.bool_), np.zeros(E, np.int64), np.ones(E),
                     np.zeros((E, 1, 2)), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros(E),
-                    np.ones(E), o, o, o, o, o, 0.1, 3, 1.0, np.zeros(1), o, np.zeros((3, N_MOMENTS + 1)),
+                    np.ones(E), o, o, o, o, o, 0.1, 3, 1.0, np.zeros(1), o, np.ones(1, np.int64),
+                    np.zeros((3, N_MOMENTS + 1)),
                     np.zeros(3), np.zeros(3), np.zeros(3))  # fmt: skip
     _COMPILED = True
 
@@ -909,7 +923,7 @@ def profiles(stack: LayerStack, r_mm: np.ndarray, *, what: str, view_deg: float 
         elif what == "R":
             out[c] = _bins_to_values(top[:, 0], h.r_edges_mm, r, n_top) / h.w_launch
         else:
-            lo, hi = windows[0]
+            lo, hi = windows[0][:2]
             # pi L averaged over the window with the weight cos(theta) dOmega: mass / (area pi (sin^2 hi - sin^2 lo)) x pi
             projected = np.where(h.window_presence(windows[0]), top[:, N_MOMENTS], 0.0) / (hi * hi - lo * lo)
             out[c] = _bins_to_values(_smoothed_factor(top, None, n_top, projected), h.r_edges_mm, r, n_top,
@@ -921,8 +935,9 @@ def profiles(stack: LayerStack, r_mm: np.ndarray, *, what: str, view_deg: float 
 VIEW_WINDOW_DEG = 12.0
 
 
-def camera_window(view_deg: float, cone_deg: float = 0.0) -> tuple[float, float]:
-    """The exit cosines (in air) tallied for a camera: the cone [0, cone_deg], or view_deg +- VIEW_WINDOW_DEG.
+def camera_window(view_deg: float, cone_deg: float = 0.0) -> tuple[float, float, int]:
+    """The exit cosines (in air) tallied for a camera: the cone [0, cone_deg], or view_deg +- VIEW_WINDOW_DEG, and
+    the least number of scatterings an exit tallied has had (2 for the camera on the normal, else 1).
 
     The radiance towards the camera is the exits' mass in that window (no
     angular model): rebuilding it from the four moments' least-squares cubic
@@ -933,10 +948,14 @@ def camera_window(view_deg: float, cone_deg: float = 0.0) -> tuple[float, float]
     bends within +- 12 degrees, is second order.
     """
     if cone_deg > 0:
-        return math.cos(math.radians(cone_deg)), 1.0
+        return math.cos(math.radians(cone_deg)), 1.0, 1
     lo = math.radians(min(view_deg + VIEW_WINDOW_DEG, 89.9))
     hi = math.radians(max(view_deg - VIEW_WINDOW_DEG, 0.0))
-    return math.cos(lo), math.cos(hi)
+    # a camera on the normal sees no single scattering off the beam's axis (a beam along the normal scattered once
+    # leaves towards the normal only from r = 0), though the window around it holds that of the deeper layers
+    # (below the top layer's closed form): at 8-16 degrees from 0.1-0.2 mm for a base 1 mm down, which made a
+    # half-space split into a 1 mm coat over itself read 1.2-1.4x the tables there
+    return math.cos(lo), math.cos(hi), 2 if view_deg == 0 else 1
 
 
 def totals(stack: LayerStack, *, n_photons: int = DEFAULT_PACKETS, seed: int = 0, progress=None):

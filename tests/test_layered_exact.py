@@ -238,3 +238,19 @@ def test_a_fit_that_moves_the_index_under_the_layered_exact_model_is_warned():
         fit_profile(prof, stack, free=["0.eta"], model="exact", local_evaluations=2, global_algorithm="none")
     texts = [str(w.message) for w in caught if issubclass(w.category, FitWarning)]
     assert any("every trial of eta is a fresh simulation" in t for t in texts), texts
+
+
+def test_normal_camera_sees_no_single_scattering_of_deeper_layers():
+    # a camera on the normal sees single scattering off the beam's axis only at r = 0; the window of +-12 degrees
+    # the histories are tallied in held that of the base 1 mm down (at 8-16 degrees from 0.1-0.2 mm), and a
+    # half-space split into a 1 mm coat over itself read 1.2-1.4x the tables at 0.1-0.25 mfp.  The tables
+    # (a separate simulation and estimator) are the reference; 10%: the band mean's noise at 3e5 packets
+    # (about 3%, seeds 0-2 measured) three times over, and the tables' own 2%.
+    base = Layer(0.02, 1.0, 1.4, math.inf)
+    split = LayerStack((base.replace(thickness=1.0), base))
+    r = np.geomspace(0.1, 0.3, 12) / 1.02  # 0.1-0.3 transport mean free paths
+    layered_mc.CACHE.clear()
+    ratio = radiance(split, r, model="exact", seed=3)[0] / radiance(LayerStack((base,)), r, model="exact")[0]
+    assert abs(np.mean(ratio) - 1.0) < 0.10, ratio
+    assert layered_mc.camera_window(0.0)[2] == 2 and layered_mc.camera_window(30.0)[2] == 1
+    assert layered_mc.camera_window(0.0, cone_deg=10.0)[2] == 1  # a cone is an angle bin: it holds singles
