@@ -933,11 +933,17 @@ def profiles(stack: LayerStack, r_mm: np.ndarray, *, what: str, view_deg: float 
 
 #: half-width (degrees, in air) of the exit directions tallied for a camera at one view angle
 VIEW_WINDOW_DEG = 12.0
+#: the same for the camera on the normal, whose window holds multiple scattering only: the cone [0, 20] degrees
+#: holds 12% of the exits (the +-12 degree cone 4%), and on five half-spaces split into a coat over themselves
+#: (3 seeds of 3e5 packets, 0.1 mfp to the 1e4 fall-off, against the tables) it takes the error from median
+#: 3.28% / 95th percentile 9.1% to 2.31% / 7.0%, with no bias beyond the noise at 1.5e6 packets
+NORMAL_WINDOW_DEG = 20.0
 
 
 def camera_window(view_deg: float, cone_deg: float = 0.0) -> tuple[float, float, int]:
-    """The exit cosines (in air) tallied for a camera: the cone [0, cone_deg], or view_deg +- VIEW_WINDOW_DEG, and
-    the least number of scatterings an exit tallied has had (2 for the camera on the normal, else 1).
+    """The exit cosines (in air) tallied for a camera: the cone [0, cone_deg], view_deg +- VIEW_WINDOW_DEG, or for
+    the camera on the normal the cone [0, NORMAL_WINDOW_DEG]; and the least number of scatterings an exit tallied
+    has had (2 for the camera on the normal, else 1).
 
     The radiance towards the camera is the exits' mass in that window (no
     angular model): rebuilding it from the four moments' least-squares cubic
@@ -949,13 +955,15 @@ def camera_window(view_deg: float, cone_deg: float = 0.0) -> tuple[float, float,
     """
     if cone_deg > 0:
         return math.cos(math.radians(cone_deg)), 1.0, 1
+    if view_deg == 0:
+        # a camera on the normal sees no single scattering off the beam's axis (a beam along the normal scattered
+        # once leaves towards the normal only from r = 0), though a window around it holds that of the deeper
+        # layers (below the top layer's closed form): at 8-16 degrees from 0.1-0.2 mm for a base 1 mm down, which
+        # made a half-space split into a 1 mm coat over itself read 1.2-1.4x the tables there
+        return math.cos(math.radians(NORMAL_WINDOW_DEG)), 1.0, 2
     lo = math.radians(min(view_deg + VIEW_WINDOW_DEG, 89.9))
     hi = math.radians(max(view_deg - VIEW_WINDOW_DEG, 0.0))
-    # a camera on the normal sees no single scattering off the beam's axis (a beam along the normal scattered once
-    # leaves towards the normal only from r = 0), though the window around it holds that of the deeper layers
-    # (below the top layer's closed form): at 8-16 degrees from 0.1-0.2 mm for a base 1 mm down, which made a
-    # half-space split into a 1 mm coat over itself read 1.2-1.4x the tables there
-    return math.cos(lo), math.cos(hi), 2 if view_deg == 0 else 1
+    return math.cos(lo), math.cos(hi), 1
 
 
 def totals(stack: LayerStack, *, n_photons: int = DEFAULT_PACKETS, seed: int = 0, progress=None):
