@@ -64,7 +64,7 @@ __all__ = [
 
 #: the translucency distances a designer may give (see the module notes)
 DISTANCES = ("mfp", "spread")
-#: "exact": the tabulated Monte Carlo half-space (eta in [1, 2], g in [0, 0.9]);
+#: "exact": the tabulated Monte Carlo half-space (eta in [1, 2], g in [0, 0.95]);
 #: "diffusion": the dipole (any index and g); "auto": exact where its tables reach, else diffusion
 APPEARANCE_MODELS = ("exact", "diffusion", "auto")
 #: the colour's round trip, absolute (a colour is in [0, 1]; 1e-3 is the issue's bound, the polish reaches 1e-7)

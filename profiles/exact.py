@@ -78,6 +78,8 @@ _EMPTY = 1e-300
 RADIANCE_MOMENTS = 4
 #: width (radial bins, 1/24 decade each) of the Gaussian that smooths the angular factor along the radius
 ANGLE_SMOOTHING = 2.0
+#: order of the Lagrange interpolation between the tables' g nodes (1: linear)
+G_ORDER = 1
 
 
 def _lagrange(nodes: np.ndarray, x: float, order: int) -> tuple[np.ndarray, np.ndarray]:
@@ -531,7 +533,7 @@ def multiple(sigma_a, sigma_s_prime, eta: float, g: float, r_mm: np.ndarray, vie
         key = ("view", float(view_deg))
     q = _q_vector(key, tab.n_moments)
     u = np.asarray(r_mm, float)[None, :] * st_p[:, None]  # (C, n): radii in transport mean free paths
-    gidx, gw = _lagrange(tab.g, g, 1)
+    gidx, gw = _lagrange(tab.g, g, G_ORDER)
     eidx, ew = _lagrange(tab.etas, eta, 3)
     logs = np.zeros(u.shape)
     zero = np.zeros(u.shape, bool)
@@ -786,7 +788,7 @@ def totals(sigma_a, sigma_s_prime, eta: float, g: float):
     tab = table()
     ap = ssp / (sa + ssp)
     q = _angular_vector(None, tab.n_moments)
-    gidx, gw = _lagrange(tab.g, g, 1)
+    gidx, gw = _lagrange(tab.g, g, G_ORDER)
     eidx, ew = _lagrange(tab.etas, eta, 3)
     tot = np.zeros(ap.shape)
     for gi, wg in zip(gidx, gw):

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from layerlux.profiles.halfspace_mc import TableGrid, combine_runs, load_run, simulate_halfspace, write_table
+from layerlux.profiles.halfspace_mc import (TableGrid, combine_runs, load_run, runs_of_table, simulate_halfspace,
+                                           write_table)
 
 #: refractive-index nodes of the tables
 ETAS = (1.0, 1.2, 1.3, 1.4, 1.5, 1.6, 1.8, 2.0)
@@ -90,6 +91,16 @@ def _merge(args) -> None:
         by_g.setdefault(run.g, []).append(run)
     runs = [combine_runs(rs) for rs in by_g.values()]
     seeds = {g: [r.seed for r in rs] for g, rs in by_g.items()}
+    if args.keep:
+        # the g nodes of an earlier table that the parts do not give again, as they are (seeds from its provenance)
+        old, prov = runs_of_table(args.keep)
+        old_seeds = {float(row["g"]): row["seeds"] for row in prov.get("per_g", [])}
+        for run in old:
+            if run.g not in by_g:
+                runs.append(run)
+                seeds[run.g] = old_seeds.get(run.g, [run.seed])
+        if not np.array_equal(old[0].etas, runs[0].etas) or old[0].grid != runs[0].grid:
+            sys.exit(f"--keep {args.keep}: its index nodes or grid differ from the parts'")
     write_table(runs, args.out, made_by="scripts/make_halfspace_tables.py (layerlux.profiles.halfspace_mc)", seeds=seeds)
     print(f"wrote {args.out}: {Path(args.out).stat().st_size / 1e6:.1f} MB, g = {[r.g for r in runs]}")
 
@@ -108,6 +119,7 @@ def main(argv=None) -> None:
     r.add_argument("--scheduler", help="run the parts on the dask scheduler at this address")
     m = sub.add_parser("merge", help="pack the parts into the table file")
     m.add_argument("parts", nargs="+", help="folders of g*.npz runs; runs of the same g (other seeds) are pooled")
+    m.add_argument("--keep", help="an earlier table file whose g nodes stay where the parts give no run of them")
     m.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     (_run if args.cmd == "run" else _merge)(args)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from layerlux.profiles import Layer, LayerStack, exact, montecarlo
-from layerlux.profiles.halfspace_mc import TableGrid, simulate_halfspace, write_table
+from layerlux.profiles.halfspace_mc import TableGrid, runs_of_table, simulate_halfspace, write_table
 from layerlux.profiles.model import (
     ProfileValidityWarning,
     models_used,
@@ -140,6 +140,27 @@ def test_write_table_round_trip(tmp_path):
     total = tab.H[0][..., 0].sum(axis=(1, 2)) + run.single + run.truncated
     assert total[0] == pytest.approx(1.0, abs=1e-9)
     assert total[1] == pytest.approx(1.0, abs=3e-3)
+
+
+def test_a_table_gains_a_g_node_and_keeps_the_others(tmp_path):
+    # the nodes read back from a table file and written again beside a new one are the same arrays, and the
+    # provenance of the kept node (its packets and seeds) survives
+    grid = TableGrid(n_max_transport=128)
+    old = tmp_path / "old.npz"
+    write_table([simulate_halfspace(0.0, [1.0, 1.4], 4096, grid=grid, seed=3)], old, seeds={0.0: [3, 4]})
+    kept, prov = runs_of_table(old)
+    assert [r.g for r in kept] == [0.0] and kept[0].n_packets == 4096
+    new = tmp_path / "new.npz"
+    write_table(kept + [simulate_halfspace(0.5, [1.0, 1.4], 2048, grid=grid, seed=9)], new,
+                seeds={0.0: prov["per_g"][0]["seeds"]})  # fmt: skip
+    a, b = exact.HalfspaceTable.from_npz(old), exact.HalfspaceTable.from_npz(new)
+    assert b.g.tolist() == [0.0, 0.5]
+    assert np.array_equal(a.H[0], b.H[0]) and np.array_equal(a.n_edges[0], b.n_edges[0])
+    assert np.array_equal(a.tail_c[0], b.tail_c[0]) and np.array_equal(a.tail_kappa[0], b.tail_kappa[0])
+    assert b.provenance["per_g"][0]["seeds"] == [3, 4] and b.provenance["per_g"][1]["packets"] == 2048
+    with pytest.raises(ValueError, match="halfspace-table"):
+        np.savez(tmp_path / "x.npz", format="other")
+        runs_of_table(tmp_path / "x.npz")
 
 
 def test_against_the_independent_monte_carlo():

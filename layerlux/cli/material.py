@@ -50,7 +50,7 @@ def register(sub) -> None:
     p.add_argument("--name", help="the material's name")
     p.add_argument("--layer-name", metavar="NAME", help="the new layer's name")
     p.add_argument("--model", choices=("exact", "diffusion", "auto"), default="exact",
-                   help="the model the colour is exact under: exact (the tabulated Monte Carlo, eta 1-2, g 0-0.9; "
+                   help="the model the colour is exact under: exact (the tabulated Monte Carlo, eta 1-2, g 0-0.95; "
                    "default), diffusion (the dipole), auto (exact where its tables reach)")  # fmt: skip
     p.add_argument("--out", metavar="material.json", help="write the material file (layerlux.material/1)")
     p.set_defaults(func=run)
