@@ -4,7 +4,7 @@ the tables' interpolation error, and an accuracy map of diffusion against it.
 Run by hand (several minutes on 2 cores; --quick for a short version, --speed-only for section 1):
 
     .venv/bin/python benchmarks/bench_exact.py --out benchmarks/reports/exact [--photons 2000000]
-    [--check-run /path/to/g0.600.npz]
+    [--check-run /path/to/g0.600.npz ...]
 
 Sections of the report (``README.md`` in --out, with ``accuracy_map.png``):
 
@@ -16,9 +16,10 @@ Sections of the report (``README.md`` in --out, with ``accuracy_map.png``):
    tables' generator) with other seeds: Q in the [0, 15] degree exit bin, on
    radial bins of 0.05-30 transport mean free paths where the reference's
    noise is under 1 %;
-3. interpolation: the tables' g interpolation against a direct simulation at
-   g = 0.6 (``--check-run``, made by ``scripts/make_halfspace_tables.py run --g
-   0.6``), and the index interpolation leave-one-out at eta = 1.4;
+3. interpolation: the tables' g interpolation (linear and quadratic) against
+   direct simulations at g values between the nodes (``--check-run``, made by
+   ``scripts/make_halfspace_tables.py run --g 0.125 0.375 0.6 --seed 777``), and
+   the index interpolation leave-one-out at eta = 1.4;
 4. the accuracy map: |diffusion / exact - 1| of Q at view 0 over reduced
    albedo x eta x radius.
 """
@@ -67,7 +68,7 @@ def speed(lines):
 
 CASES = [  # (reduced albedo, eta, g): nodes and points between them
     (0.05, 1.4, 0.0), (0.3, 1.0, 0.0), (0.7, 1.33, 0.0), (0.9, 1.4, 0.0), (0.99, 1.3, 0.0), (0.999, 1.55, 0.0),
-    (0.9, 1.4, 0.5), (0.95, 1.33, 0.6), (0.99, 1.45, 0.8), (0.9, 1.3, 0.9),
+    (0.9, 1.4, 0.5), (0.95, 1.33, 0.6), (0.99, 1.45, 0.8), (0.9, 1.3, 0.9), (0.9, 1.33, 0.35), (0.9, 1.4, 0.95),
 ]  # fmt: skip
 
 
@@ -189,55 +190,74 @@ def views(lines, photons, seed):
                   f"{100 * np.percentile(a, 95):.2f} %, worst {100 * np.max(a):.2f} %", ""]  # fmt: skip
 
 
-def interpolation(lines, check_run):
+def _direct_vs_tables(run, ei: int, ap: float, order: int) -> np.ndarray:
+    """|tables / direct - 1| per radial bin of a direct run at a g between nodes, with the tables' g
+    interpolation of ``order``: flux, bins 0.05-20 transport mfp where the run's noise (its groups) is
+    under 2 % and the flux within 10^4 of its peak."""
+    from layerlux.profiles.halfspace_mc import count_bins
+
+    g = run.g
+    a = ap / (1.0 - g + g * ap)
+    sa, ssp = 1.0 - ap, ap  # sigma_t' = 1
+    # the direct run's R(r) on its own bins: mass per reduced annulus -> per unit area
+    e = count_bins(run.grid.n_max(g)).astype(float)
+    lo, hi = e[:-1] - 0.5, e[1:] - 0.5
+    w = a ** np.sqrt(lo * hi)
+    w[:15] = a ** e[:15]
+    mass = run.H[ei, :, :, 0] @ w
+    groups = run.H_groups_m0[:, ei] @ w
+    err = groups.std(axis=0, ddof=1) / math.sqrt(groups.shape[0])
+    xe = run.grid.x_edges
+    c_g = (1.0 - g) / (1.0 - a * g)
+    u = np.sqrt(xe[1:-2] * xe[2:-1]) / c_g  # r sigma_t'
+    area = math.pi * (xe[2:-1] ** 2 - xe[1:-2] ** 2) / c_g**2
+    direct = mass[1:-1] / area
+    saved = exact.G_ORDER
+    exact.G_ORDER = order
+    try:
+        ours = []
+        for lo_e, hi_e in zip(xe[1:-2] / c_g, xe[2:-1] / c_g):
+            rr = np.geomspace(lo_e, hi_e, 9)
+            v = exact.multiple(sa, ssp, float(run.etas[ei]), g, rr, None)
+            ours.append(np.trapezoid(v * rr, rr) / np.trapezoid(rr, rr))
+    finally:
+        exact.G_ORDER = saved
+    ok = (u > 0.05) & (u < 20) & (err[1:-1] < 0.02 * mass[1:-1]) & (mass[1:-1] > 0)
+    ok &= direct > 1e-4 * direct[u > 0.05].max()
+    return np.abs(np.array(ours)[ok] / direct[ok] - 1.0)
+
+
+def interpolation(lines, check_runs):
     from layerlux.profiles.halfspace_mc import load_run
 
     tab = exact.table()
     lines += ["## 3. Interpolation between the table's nodes", ""]
-    if check_run:
-        run = load_run(check_run)
-        g = run.g
+    if check_runs:
+        runs = [load_run(p) for p in check_runs]
         lines += [
-            f"g = {g:g} is not a node ({tab.g.tolist()}); a direct simulation of it ({run.n_packets:.3g} packets, seed "
-            f"{run.seed}) against the tables' interpolation, flux R(r) at view-integrated moment 0, radii 0.05-20 "
-            "transport mfp where the direct run's noise (8 groups) is under 2 % and the flux within 10^4 of its "
-            "peak:", "",
-            "| eta | a' | median abs diff | worst |", "| --- | --- | --- | --- |",
+            f"Direct simulations at g between the nodes ({tab.g.tolist()}): "
+            + ", ".join(f"g {r.g:g} ({r.n_packets:.3g} packets, seed {r.seed})" for r in runs)
+            + ", against the tables' interpolation in g, linear (as shipped: "
+            f"`exact.G_ORDER` = {exact.G_ORDER}) and quadratic; flux R(r) per radial bin, radii 0.05-20 transport "
+            "mfp where the direct run's noise (8 groups) is under 2 % and the flux within 10^4 of its peak:", "",
+            "| g | eta | a' | linear: median | linear: worst | quadratic: median | quadratic: worst |",
+            "| --- | --- | --- | --- | --- | --- | --- |",
         ]  # fmt: skip
-        for ei, eta in enumerate(run.etas):
-            if eta not in (1.0, 1.4, 1.6):
-                continue
-            for ap in (0.5, 0.9, 0.99):
-                a = ap / (1.0 - g + g * ap)
-                sa, ssp = 1.0 - ap, ap  # sigma_t' = 1
-                # the direct run's R(r) on its own bins: mass per reduced annulus -> per unit area
-                from layerlux.profiles.halfspace_mc import count_bins
-
-                e = count_bins(run.grid.n_max(g)).astype(float)
-                lo, hi = e[:-1] - 0.5, e[1:] - 0.5
-                nmid = np.sqrt(lo * hi)
-                w = a**nmid
-                w[: 15] = a ** e[:15]
-                mass = run.H[ei, :, :, 0] @ w
-                groups = run.H_groups_m0[:, ei] @ w
-                err = groups.std(axis=0, ddof=1) / math.sqrt(groups.shape[0])
-                xe = run.grid.x_edges
-                c_g = (1.0 - g) / (1.0 - a * g)
-                centres = np.sqrt(xe[1:-2] * xe[2:-1])
-                u = centres / c_g  # r sigma_t'
-                area = math.pi * (xe[2:-1] ** 2 - xe[1:-2] ** 2) / c_g**2
-                direct = mass[1:-1] / area
-                ours_bins = []
-                for lo_e, hi_e in zip(xe[1:-2] / c_g, xe[2:-1] / c_g):
-                    rr = np.geomspace(lo_e, hi_e, 9)
-                    v = exact.multiple(sa, ssp, float(eta), g, rr, None)
-                    ours_bins.append(np.trapezoid(v * rr, rr) / np.trapezoid(rr, rr))
-                ours = np.array(ours_bins)
-                ok = (u > 0.05) & (u < 20) & (err[1:-1] < 0.02 * mass[1:-1]) & (mass[1:-1] > 0)
-                ok &= direct > 1e-4 * direct[u > 0.05].max()
-                d = np.abs(ours[ok] / direct[ok] - 1.0)
-                lines.append(f"| {eta:g} | {ap:g} | {100 * np.median(d):.2f} % | {100 * np.max(d):.2f} % |")
-        lines.append("")
+        pooled = {1: [], 2: []}
+        for run in runs:
+            for ei, eta in enumerate(run.etas):
+                if eta not in (1.0, 1.4, 1.6):
+                    continue
+                for ap in (0.5, 0.9, 0.99):
+                    d = {o: _direct_vs_tables(run, ei, ap, o) for o in (1, 2)}
+                    for o in d:
+                        pooled[o].extend(d[o].tolist())
+                    lines.append(f"| {run.g:g} | {eta:g} | {ap:g} | "
+                                 + " | ".join(f"{100 * np.median(d[o]):.2f} % | {100 * np.max(d[o]):.2f} %" for o in (1, 2))
+                                 + " |")  # fmt: skip
+        lines += ["", "All bins: " + "; ".join(
+            f"{name} median {100 * np.median(pooled[o]):.2f} %, 95th percentile {100 * np.percentile(pooled[o], 95):.2f} %, "
+            f"worst {100 * np.max(pooled[o]):.2f} %" for o, name in ((1, "linear"), (2, "quadratic"))) + f" ({len(pooled[1])} bins).", ""]  # fmt: skip
     # index: leave the node 1.4 out and interpolate it from the others
     ei = int(np.argmin(np.abs(tab.etas - 1.4)))
     others = [i for i in range(tab.etas.size) if i != ei]
@@ -311,7 +331,8 @@ def main(argv=None):
     ap.add_argument("--out", default="benchmarks/reports/exact")
     ap.add_argument("--photons", type=int, default=4_000_000)
     ap.add_argument("--seed", type=int, default=2027)
-    ap.add_argument("--check-run", help="a g*.npz run of scripts/make_halfspace_tables.py at a g between nodes")
+    ap.add_argument("--check-run", nargs="+", default=[],
+                    help="g*.npz runs of scripts/make_halfspace_tables.py at g values between the nodes")
     ap.add_argument("--quick", action="store_true", help="speed, interpolation and the map only")
     ap.add_argument("--views-only", action="store_true",
                     help="section 2b alone (views 0-60 degrees), written to views.md in --out")
