@@ -183,12 +183,18 @@ def grid_profiles(stack: LayerStack, r_mm=None, *, method: str = "qfht", layer_m
         return r_grid, R, np.zeros_like(R)
     plan = HankelPlan(r_grid, method=method)
     total = add_all(_layer_transforms(eff, plan.k, layer_model))
-    # the top layer's own thin-layer reflection is a Gaussian in closed form: inverted analytically, it leaves
-    # the transform the rest of the profile, whose dynamic range it can hold (see _top_thin_reflection)
-    amp, width = _top_thin_reflection(eff, layer_model)
-    R_rest = total.R_down - amp[:, None] * np.exp(-0.5 * (width * plan.k) ** 2)[None, :]
-    R, lost = _clip_negative(r_grid, _cut_floor(plan.inverse(R_rest)))
-    R = R + amp[:, None] * np.exp(-0.5 * (r_grid / width) ** 2)[None, :] / (2.0 * np.pi * width**2)
+    # the leading thin layers' own reflection is a sum of Gaussians in closed form: inverted analytically, it
+    # leaves the transform the rest of the profile, whose dynamic range it can hold (see _thin_run_reflection).
+    # The top layer's alone first; the thin layers below it too only when the profile then misses energy (its
+    # integral against the transform at the grid's lowest k, which is the total to (k_min r)^2): their sums grow
+    # with every layer (7 and 24 terms for two and three) and are seldom needed
+    R, lost = _invert_reflection(plan, r_grid, total.R_down, _thin_run_reflection(eff, layer_model, further=False))
+    energy = np.trapezoid(2.0 * np.pi * r_grid**2 * R, np.log(r_grid), axis=1)
+    k0 = total.R_down[:, 0]
+    if np.any(np.abs(energy - k0) > 1e-3 * np.abs(k0)):
+        spike = _thin_run_reflection(eff, layer_model, further=True)
+        if len(spike) > 1:
+            R, lost = _invert_reflection(plan, r_grid, total.R_down, spike)
     if eff[-1][0].semi_infinite:  # nothing comes out of the bottom
         T = np.zeros_like(R)
     else:
@@ -213,23 +219,95 @@ class ProfileValidityWarning(UserWarning):
 NEGATIVE_LOBE_WARN = 1e-3
 
 
-def _top_thin_reflection(eff, layer_model: str) -> tuple[np.ndarray, float]:
-    """(amplitude (3,), width sigma mm) of the top layer's own reflection in the two-flux thin-layer model:
-    its share (1 - diffusion weight) of R_d exp(-(d k)^2 / 8), a Gaussian of sigma d / 2 in space.
+def _invert_reflection(plan: HankelPlan, r_grid: np.ndarray, R_hat: np.ndarray, spike: dict):
+    """(R(r) on r_grid, the clipped fraction): the transform less ``spike`` (a sum of Gaussians {c: amplitude}),
+    inverted, its floor cut and negative lobes clipped, plus the spike in closed form."""
+    if not spike:
+        return _clip_negative(r_grid, _cut_floor(plan.inverse(R_hat)))
+    c = np.array(list(spike))
+    amp = np.array(list(spike.values()))  # (terms, 3)
+    rest = R_hat - amp.T @ np.exp(-c[:, None] * plan.k[None, :] ** 2)
+    R, lost = _clip_negative(r_grid, _cut_floor(plan.inverse(rest)))
+    return R + (amp / (4.0 * np.pi * c[:, None])).T @ np.exp(-(r_grid[None, :] ** 2) / (4.0 * c[:, None])), lost
 
-    A coat of 0.01 mm puts about 1e4 R_d / mm^2 at the beam; over a base that
-    hardly absorbs (sigma_a / sigma_s' ~ 1e-6) the diffuse body is 1e9 below
-    it, at the transform's floor, and was lost (a tenth of the energy).  Zero
-    amplitude when the top layer is semi-infinite or the multipole's alone.
+
+#: terms kept of the Gaussian sums of :func:`_thin_run_reflection` (relative amplitude below which a term is dropped)
+_SPIKE_TERMS, _SPIKE_DROP = 400, 1e-6
+
+
+def _gauss_mul(a: dict, b: dict) -> dict:
+    """Product of two sums of Gaussians {c: amplitude (3,)} = sum amp exp(-c k^2): exponents add."""
+    out: dict = {}
+    for ca, va in a.items():
+        for cb, vb in b.items():
+            key = round(ca + cb, 15)
+            out[key] = out.get(key, 0.0) + va * vb
+    return _gauss_trim(out)
+
+
+def _gauss_trim(x: dict) -> dict:
+    if not x:
+        return x
+    top = max(float(np.max(np.abs(v))) for v in x.values())
+    kept = {c: v for c, v in x.items() if float(np.max(np.abs(v))) > _SPIKE_DROP * top}
+    if len(kept) > _SPIKE_TERMS:
+        kept = dict(sorted(kept.items(), key=lambda cv: -float(np.max(np.abs(cv[1]))))[:_SPIKE_TERMS])
+    return kept
+
+
+def _thin_run_reflection(eff, layer_model: str, further: bool = True) -> dict:
+    """The reflection of the stack's leading two-flux thin layers on their own, as a sum of Gaussians
+    {c: amplitude (3,)}: R(k) = sum amp exp(-c k^2), in space amp exp(-r^2 / 4c) / (4 pi c).
+
+    Each thin layer's transforms are its totals times exp(-(d k)^2 / 8)
+    (:func:`layerlux.profiles.thin_layer.transforms`), so the adding of the
+    leading layers that are thin in every channel is a sum of Gaussians
+    (their inter-reflections a geometric series, summed term by term).  The
+    top layer alone counts with its thin share (1 - diffusion weight) when
+    it is blended.  A coat of 0.01 mm puts about 1e4 R_d / mm^2 at the beam;
+    over a base that hardly absorbs (sigma_a / sigma_s' ~ 1e-6) the diffuse
+    body is 1e9 below it, at the transform's floor, and was lost (a tenth of
+    the energy).  Empty when the top layer is semi-infinite or the multipole's alone; the top layer alone unless
+    ``further``.
     """
+    def weight(layer):
+        if layer_model == "diffusion":
+            return np.ones(3)
+        return np.zeros(3) if layer_model == "thin" else thin_layer.diffusion_weight(layer)
+
     layer, eta_top, eta_bottom = eff[0]
-    if layer.semi_infinite or layer_model == "diffusion":
-        return np.zeros(3), 1.0
-    w = np.zeros(3) if layer_model == "thin" else thin_layer.diffusion_weight(layer)
+    if layer.semi_infinite:
+        return {}
+    w = weight(layer)
     if np.all(w >= 1):
-        return np.zeros(3), 1.0
-    Rd, _ = thin_layer.totals(layer, eta_top=eta_top, eta_bottom=eta_bottom, collimated=True, from_top=True)
-    return (1.0 - w) * Rd, 0.5 * layer.thickness
+        return {}
+    run = [0]
+    if further and np.all(w == 0):
+        while run[-1] + 1 < len(eff) and not eff[run[-1] + 1][0].semi_infinite and np.all(weight(eff[run[-1] + 1][0]) == 0):
+            run.append(run[-1] + 1)
+    acc: dict = {}
+    for i in reversed(run):
+        lay, e_top, e_bot = eff[i]
+        c = lay.thickness**2 / 8.0
+        Rd, Td = thin_layer.totals(lay, eta_top=e_top, eta_bottom=e_bot, collimated=(i == 0), from_top=True)
+        Ru, Tu = thin_layer.totals(lay, eta_top=e_top, eta_bottom=e_bot, collimated=False, from_top=False)
+        if not acc:
+            acc = {round(c, 15): (1.0 - w) * Rd if i == 0 else Rd}
+            continue
+        # R = R_i + T_i^+ R_below T_i^- sum_n (R_i^- R_below)^n
+        loop = _gauss_mul({round(c, 15): Ru}, acc)
+        term = _gauss_mul({round(2.0 * c, 15): Td * Tu}, acc)
+        series = dict(term)
+        for _ in range(200):
+            term = _gauss_mul(term, loop)
+            if not term or max(float(np.max(np.abs(v))) for v in term.values()) < _SPIKE_DROP * float(np.max(Rd + Td)):
+                break
+            for key, v in term.items():
+                series[key] = series.get(key, 0.0) + v
+        series = _gauss_trim(series)
+        series[round(c, 15)] = series.get(round(c, 15), 0.0) + Rd
+        acc = series
+    return acc
 
 
 #: the inverse transform's error floor relative to a profile's peak (QFHT, linear kernel: ~1e-10 measured)

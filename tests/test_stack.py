@@ -136,6 +136,14 @@ def test_thin_coat_spike_does_not_hide_the_base(layer_model):
     np.testing.assert_allclose(_grid_energy(stack, layer_model), total, rtol=5e-3)
 
 
+def test_thin_coats_spike_does_not_hide_the_base():
+    # two thin coats: the second coat's reflection seen through the first is as sharp a spike as the first's own
+    # (the sweep's worst stack before the leading thin layers' Gaussian sums were inverted in closed form: -10%)
+    stack = LayerStack((Layer([2.83e-5] * 3, [0.389] * 3, 1.99, 0.0145), Layer([6.95e-4] * 3, [3.15] * 3, 1.82, 0.0131),
+                        Layer([2.13e-8] * 3, [0.143] * 3, 1.68, math.inf)))  # fmt: skip
+    np.testing.assert_allclose(_grid_energy(stack), total_reflectance(stack), rtol=5e-3)
+
+
 def test_single_half_space_is_the_dipole():
     layer = preset_layer("skimmilk")
     r = np.linspace(0, 30, 301)
