@@ -128,8 +128,11 @@ def accuracy(lines, photons, seed):
         print(f"case a'={ap} eta={eta} g={g}: {ok.sum()} bins, median {med}, worst {worst} ({time.time() - t0:.0f} s)",
               flush=True)  # fmt: skip
     a = np.array(allerr)
-    lines += ["", f"All bins: {a.size}, median {100 * np.median(a):.2f} %, 95th percentile {100 * np.percentile(a, 95):.2f} %, "
-              f"worst {100 * np.max(a):.2f} %.", ""]  # fmt: skip
+    if a.size:
+        lines += ["", f"All bins: {a.size}, median {100 * np.median(a):.2f} %, 95th percentile "
+                  f"{100 * np.percentile(a, 95):.2f} %, worst {100 * np.max(a):.2f} %.", ""]  # fmt: skip
+    else:  # too few packets for any bin to reach the reference's 1% noise
+        lines += ["", "All bins: none reached the reference's 1 % noise (more --photons).", ""]
 
 
 #: exit-angle bins of the view section, degrees (the reference's uniform 10-degree bins that hold them)
