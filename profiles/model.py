@@ -227,6 +227,9 @@ def _invert_reflection(plan: HankelPlan, r_grid: np.ndarray, R_hat: np.ndarray, 
     c = np.array(list(spike))
     amp = np.array(list(spike.values()))  # (terms, 3)
     rest = R_hat - amp.T @ np.exp(-c[:, None] * plan.k[None, :] ** 2)
+    # what the subtraction leaves at rounding level is cancellation, not profile (a coat whose own reflection is
+    # all of it leaves 1e-17 of noise, which the inverse would read as half negative)
+    rest[np.abs(rest) <= 1e-13 * np.max(np.abs(R_hat), axis=-1, keepdims=True)] = 0.0
     R, lost = _clip_negative(r_grid, _cut_floor(plan.inverse(rest)))
     return R + (amp / (4.0 * np.pi * c[:, None])).T @ np.exp(-(r_grid[None, :] ** 2) / (4.0 * c[:, None])), lost
 
@@ -235,12 +238,18 @@ def _invert_reflection(plan: HankelPlan, r_grid: np.ndarray, R_hat: np.ndarray, 
 _SPIKE_TERMS, _SPIKE_DROP = 400, 1e-6
 
 
+def _gauss_key(c: float) -> float:
+    """An exponent as a dictionary key: 13 significant digits, so that sums formed in another order merge (a
+    rounding to fixed decimals would lose a thin coat's exponent, (d / mm)^2 / 8 ~ 1e-13 for d = 1e-6 mm)."""
+    return float(f"{c:.13g}")
+
+
 def _gauss_mul(a: dict, b: dict) -> dict:
     """Product of two sums of Gaussians {c: amplitude (3,)} = sum amp exp(-c k^2): exponents add."""
     out: dict = {}
     for ca, va in a.items():
         for cb, vb in b.items():
-            key = round(ca + cb, 15)
+            key = _gauss_key(ca + cb)
             out[key] = out.get(key, 0.0) + va * vb
     return _gauss_trim(out)
 
@@ -292,11 +301,11 @@ def _thin_run_reflection(eff, layer_model: str, further: bool = True) -> dict:
         Rd, Td = thin_layer.totals(lay, eta_top=e_top, eta_bottom=e_bot, collimated=(i == 0), from_top=True)
         Ru, Tu = thin_layer.totals(lay, eta_top=e_top, eta_bottom=e_bot, collimated=False, from_top=False)
         if not acc:
-            acc = {round(c, 15): (1.0 - w) * Rd if i == 0 else Rd}
+            acc = {_gauss_key(c): (1.0 - w) * Rd if i == 0 else Rd}
             continue
         # R = R_i + T_i^+ R_below T_i^- sum_n (R_i^- R_below)^n
-        loop = _gauss_mul({round(c, 15): Ru}, acc)
-        term = _gauss_mul({round(2.0 * c, 15): Td * Tu}, acc)
+        loop = _gauss_mul({_gauss_key(c): Ru}, acc)
+        term = _gauss_mul({_gauss_key(2.0 * c): Td * Tu}, acc)
         series = dict(term)
         for _ in range(200):
             term = _gauss_mul(term, loop)
@@ -305,7 +314,7 @@ def _thin_run_reflection(eff, layer_model: str, further: bool = True) -> dict:
             for key, v in term.items():
                 series[key] = series.get(key, 0.0) + v
         series = _gauss_trim(series)
-        series[round(c, 15)] = series.get(round(c, 15), 0.0) + Rd
+        series[_gauss_key(c)] = series.get(_gauss_key(c), 0.0) + Rd
         acc = series
     return acc
 
