@@ -60,10 +60,11 @@ def _describe(stack: LayerStack, c: int) -> str:
                       for layer in stack.layers)  # fmt: skip
 
 
-def _summary(a: np.ndarray) -> list[str]:
+def _summary(a: np.ndarray, worst_note: str = "") -> list[str]:
+    """Table rows of the distribution of |2 pi int r R dr / total - 1| over profiles."""
     return [f"| median abs difference | {100 * np.median(a):.4f} % |",
             f"| 99th percentile | {100 * np.percentile(a, 99):.3f} % |",
-            f"| worst | {100 * a.max():.3f} % |",
+            f"| worst | {100 * a.max():.3f} %{worst_note} |",
             f"| profiles outside 0.5 % | {int(np.sum(a > 0.005))} of {a.size} |"]  # fmt: skip
 
 
@@ -175,10 +176,7 @@ def main(argv=None):
         f"{args.stacks} random half-spaces x 3 channels ({a.size} profiles): sigma_s' 0.1-10 mm^-1, "
         "sigma_a / sigma_s' 1e-7-3, eta 1-2, g 0-0.9.", "",
         "| | value |", "| --- | --- |",
-        f"| median abs difference | {100 * np.median(a):.3f} % |",
-        f"| 99th percentile | {100 * np.percentile(a, 99):.3f} % |",
-        f"| worst | {100 * a.max():.3f} % (sigma_a {worst[1]:.3g}, sigma_s' {worst[2]:.3g}, eta {worst[3]:.3f}, g {worst[4]:.3f}) |",
-        f"| profiles outside 0.5 % | {int(np.sum(a > 0.005))} |",
+        *_summary(a, f" (sigma_a {worst[1]:.3g}, sigma_s' {worst[2]:.3g}, eta {worst[3]:.3f}, g {worst[4]:.3f})"),
         f"| stacks with a non-finite or negative R, or a total outside [0, 1] | {bad} |",
         f"| time per stack (R(r) of 3 channels on 4000+ radii, single scattering's quadrature included, and the totals) | {1e3 * dt / args.stacks:.2f} ms |",
         "",

@@ -384,25 +384,25 @@ def runs_of_table(path) -> tuple[list[HalfspaceRun], dict]:
     """The g nodes of a table file written by :func:`write_table`, as runs again (so that a table can gain
     nodes without re-simulating the ones it has), and the file's provenance.
 
-    H comes back as stored (quantised float32, which :func:`write_table`
-    quantises to the same values); the groups' m = 0 tallies are not in a
+    H comes back as stored (quantised float32 values, which :func:`write_table`
+    quantises to the same again); the groups' m = 0 tallies are not in a
     table, so ``H_groups_m0`` is empty.
     """
+    from .exact import TABLE_FORMAT, unpack_g_node
+
     with np.load(path, allow_pickle=False) as z:
         d = {k: z[k] for k in z.files}
-    if str(d.get("format")) != "layerlux.halfspace-table/1":
-        raise ValueError(f"{path} is not a layerlux.halfspace-table/1 file")
+    if str(d.get("format")) != TABLE_FORMAT:
+        raise ValueError(f"{path} is not a {TABLE_FORMAT} file")
     prov = json.loads(str(d["provenance"]))
     per_g = {float(row["g"]): row for row in prov.get("per_g", [])}
     grid = TableGrid(float(d["x_lo"]), float(d["x_hi"]), int(d["per_decade"]), int(d["H"].shape[-1]),
                      int(d["n_max_transport"]))  # fmt: skip
     runs = []
     for i, g in enumerate(d["g"].astype(float)):
-        e = d["n_edges"][i]
-        e = e[e >= 0]
-        nb = e.size - 1
+        e, nb, H, _, _ = unpack_g_node(d, i)
         row = per_g.get(float(g), {})
-        runs.append(HalfspaceRun(g=float(g), etas=d["etas"], grid=grid, n_edges=e, H=d["H"][i, ..., :nb, :],
+        runs.append(HalfspaceRun(g=float(g), etas=d["etas"], grid=grid, n_edges=e, H=H,
                                  H_groups_m0=np.zeros((0,) + d["H"].shape[1:3] + (nb,), np.float32),
                                  rho2=d["rho2"][i, :, :nb], single=d["single"][i], truncated=d["truncated"][i],
                                  n_packets=int(row.get("packets", 0)), seed=int(row.get("seeds", [0])[0]),

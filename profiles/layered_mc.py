@@ -352,24 +352,19 @@ class Histories:
     #: thicknesses it is reweighted to (a decision by the reweighted counts would jump where one crosses a threshold)
     count_top0: np.ndarray | None = None
     count_bot0: np.ndarray | None = None
-    #: per camera window (mu_lo, mu_hi, n_min): the effective exits per bin inside it at the simulated coefficients
+    #: per camera window (mu_lo, mu_hi, n_min): which bins hold exits inside it at the simulated coefficients
     window_bins0: dict = field(default_factory=dict)
 
-    def window_counts(self, window) -> np.ndarray:
-        """(B,) effective exits per bin inside ``window`` (:func:`camera_window`) at the simulated coefficients
-        (computed once per window; fixed per run, as :attr:`count_top0` is)."""
+    def window_presence(self, window) -> np.ndarray:
+        """(B,) bool: the bins in which the run itself has at least :data:`MIN_BIN_COUNT` effective exits inside
+        ``window`` (:func:`camera_window`; computed once per window)."""
         key = (float(window[0]), float(window[1]), int(window[2]) if len(window) > 2 else 1)
         if key not in self.window_bins0:
             sel = (self.side == 0) & ~self.simple & (self.mu >= key[0]) & (self.mu <= key[1])
             if key[2] > 1:
                 sel &= self.n.sum(axis=1) >= key[2]
-            self.window_bins0[key] = _effective(self.bin_index[sel], self.w0[sel], self.r_edges_mm.size - 1)
+            self.window_bins0[key] = _effective(self.bin_index[sel], self.w0[sel], self.r_edges_mm.size - 1) >= MIN_BIN_COUNT
         return self.window_bins0[key]
-
-    def window_presence(self, window) -> np.ndarray:
-        """(B,) bool: the bins in which the run itself has at least :data:`MIN_BIN_COUNT` effective exits inside
-        ``window``."""
-        return self.window_counts(window) >= MIN_BIN_COUNT
 
     def scale_of(self, thickness: np.ndarray) -> np.ndarray:
         """Per layer, the factor lambda = d / d0 that maps these histories onto thicknesses d (1 for a half-space)."""

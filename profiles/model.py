@@ -151,9 +151,7 @@ def _layer_transforms(eff, k: np.ndarray, layer_model: str = "auto") -> list[Lay
             R = dipole.reflectance_hat(k, layer, eta=eta_top)
             out.append(LayerTransforms(R, np.zeros_like(R)))
             continue
-        w = np.ones(3) if layer_model == "diffusion" else np.zeros(3)
-        if layer_model == "auto":
-            w = thin_layer.diffusion_weight(layer)
+        w = _multipole_weight(layer, layer_model)
         parts = np.zeros((4, 3, k.size))
         if np.any(w > 0):
             R, T = multipole.hat(k, layer, eta_top=eta_top, eta_bottom=eta_bottom)
@@ -164,6 +162,14 @@ def _layer_transforms(eff, k: np.ndarray, layer_model: str = "auto") -> list[Lay
             parts += (1.0 - w)[None, :, None] * np.stack(thin)
         out.append(LayerTransforms(*parts))
     return out
+
+
+def _multipole_weight(layer: Layer, layer_model: str) -> np.ndarray:
+    """(3,) weight of a finite layer's multipole against its thin-layer model (1 - it): 1 for "diffusion", 0 for
+    "thin", :func:`thin_layer.diffusion_weight` for "auto"."""
+    if layer_model == "auto":
+        return thin_layer.diffusion_weight(layer)
+    return np.ones(3) if layer_model == "diffusion" else np.zeros(3)
 
 
 def grid_profiles(stack: LayerStack, r_mm=None, *, method: str = "qfht", layer_model: str = "auto"):
@@ -279,20 +285,16 @@ def _thin_run_reflection(eff, layer_model: str, further: bool = True) -> dict:
     the energy).  Empty when the top layer is semi-infinite or the multipole's alone; the top layer alone unless
     ``further``.
     """
-    def weight(layer):
-        if layer_model == "diffusion":
-            return np.ones(3)
-        return np.zeros(3) if layer_model == "thin" else thin_layer.diffusion_weight(layer)
-
-    layer, eta_top, eta_bottom = eff[0]
+    layer = eff[0][0]
     if layer.semi_infinite:
         return {}
-    w = weight(layer)
+    w = _multipole_weight(layer, layer_model)
     if np.all(w >= 1):
         return {}
     run = [0]
     if further and np.all(w == 0):
-        while run[-1] + 1 < len(eff) and not eff[run[-1] + 1][0].semi_infinite and np.all(weight(eff[run[-1] + 1][0]) == 0):
+        while (run[-1] + 1 < len(eff) and not eff[run[-1] + 1][0].semi_infinite
+               and np.all(_multipole_weight(eff[run[-1] + 1][0], layer_model) == 0)):  # fmt: skip
             run.append(run[-1] + 1)
     acc: dict = {}
     for i in reversed(run):

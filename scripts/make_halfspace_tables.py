@@ -93,14 +93,17 @@ def _merge(args) -> None:
     seeds = {g: [r.seed for r in rs] for g, rs in by_g.items()}
     if args.keep:
         # the g nodes of an earlier table that the parts do not give again, as they are (seeds from its provenance)
-        old, prov = runs_of_table(args.keep)
+        try:
+            old, prov = runs_of_table(args.keep)
+        except (OSError, ValueError, KeyError) as e:
+            sys.exit(f"--keep {args.keep}: not a readable table file ({e})")
+        if not np.array_equal(old[0].etas, runs[0].etas) or old[0].grid != runs[0].grid:
+            sys.exit(f"--keep {args.keep}: its index nodes or grid differ from the parts'")
         old_seeds = {float(row["g"]): row["seeds"] for row in prov.get("per_g", [])}
         for run in old:
             if run.g not in by_g:
                 runs.append(run)
                 seeds[run.g] = old_seeds.get(run.g, [run.seed])
-        if not np.array_equal(old[0].etas, runs[0].etas) or old[0].grid != runs[0].grid:
-            sys.exit(f"--keep {args.keep}: its index nodes or grid differ from the parts'")
     write_table(runs, args.out, made_by="scripts/make_halfspace_tables.py (layerlux.profiles.halfspace_mc)", seeds=seeds)
     print(f"wrote {args.out}: {Path(args.out).stat().st_size / 1e6:.1f} MB, g = {[r.g for r in runs]}")
 
