@@ -46,24 +46,53 @@ def _stack(ap, eta, g=0.0, ssp=1.0):
     return LayerStack((Layer(sa, ssp, eta, math.inf, g=g, name=f"a'={ap:g} eta={eta:g} g={g:g}"),))
 
 
+def _interleaved(calls: dict, rounds: int = 7, repeat: int = 15) -> dict:
+    """Per call, the median over ``rounds`` rounds of each round's median of ``repeat`` calls, the calls taking
+    turns round by round (so that the machine's drift, which moves single figures by tens of percent here, falls
+    on all of them alike)."""
+    for fn in calls.values():
+        fn()
+        fn()
+    per = {k: [] for k in calls}
+    for _ in range(rounds):
+        for k, fn in calls.items():
+            per[k].append(median_time(fn, repeat=repeat, warmup=1))
+    return {k: float(np.median(v)) for k, v in per.items()}
+
+
 def speed(lines):
     stack = LayerStack.preset("skin1")
     r = np.linspace(0.0, 20.0, 4096)
-    t_exact = median_time(lambda: radiance(stack, r, model="exact"), repeat=50, warmup=3)
-    t_diff_q = median_time(lambda: radiance(stack, r, model="diffusion"), repeat=20, warmup=2)
-    t_dipole = median_time(lambda: reflectance(stack, r, model="diffusion"), repeat=50, warmup=3)
-    g_stack = LayerStack((stack.layers[0].replace(g=0.62, eta=1.37),))
-    t_interp = median_time(lambda: radiance(g_stack, r, model="exact"), repeat=50, warmup=3)
+    between = LayerStack((stack.layers[0].replace(g=0.62, eta=1.37),))
+    sa = np.full(3, 1e-3)  # a' 0.999: every tail node of the closure carries weight
+    marble = LayerStack((Layer(sa, np.array([1.0, 1.1, 1.2]), 1.45, math.inf, g=0.35, name="a'=0.999"),))
+    calls = {
+        "node": lambda: radiance(stack, r, model="exact"),
+        "between": lambda: radiance(between, r, model="exact"),
+        "between30": lambda: radiance(between, r, view_deg=30.0, model="exact"),
+        "low": lambda: radiance(marble, r, model="exact"),
+        "flux": lambda: reflectance(between, r, model="exact"),
+        "diffq": lambda: radiance(stack, r, model="diffusion"),
+        "dipole": lambda: reflectance(stack, r, model="diffusion"),
+    }
+    t = _interleaved(calls)
+    rows = [
+        ("node", "`radiance(skin1, model='exact')` (eta 1.3, g 0: one index node, one g node)"),
+        ("between", "`radiance(..., model='exact')` at eta 1.37, g 0.62 (4 index x 2 g nodes)"),
+        ("between30", "the same towards a camera at 30 degrees (single scattering's line added)"),
+        ("low", "a' = 0.999, eta 1.45, g 0.35 (between nodes; low absorption)"),
+        ("flux", "`reflectance(..., model='exact')` at eta 1.37, g 0.62 (the flux R(r))"),
+        ("diffq", "`radiance(skin1, model='diffusion')` (Kienle-Patterson exitance, one inverse QFHT)"),
+        ("dipole", "`reflectance(skin1, model='diffusion')` (the dipole, in space)"),
+    ]
     lines += [
         "## 1. Speed: RGB half-space at 4096 radii", "",
+        "Median over 7 rounds of each round's median of 15 calls, the calls taking turns round by round.", "",
         "| call | median | ratio to the dipole's R(r) |", "| --- | --- | --- |",
-        f"| `radiance(skin1, model='exact')` (eta 1.3, g 0: one index node, one g node) | {1e3 * t_exact:.3f} ms | {t_exact / t_dipole:.2f} |",
-        f"| `radiance(..., model='exact')` at eta 1.37, g 0.62 (4 index x 2 g nodes) | {1e3 * t_interp:.3f} ms | {t_interp / t_dipole:.2f} |",
-        f"| `radiance(skin1, model='diffusion')` (Kienle-Patterson exitance, one inverse QFHT) | {1e3 * t_diff_q:.3f} ms | {t_diff_q / t_dipole:.2f} |",
-        f"| `reflectance(skin1, model='diffusion')` (the dipole, in space) | {1e3 * t_dipole:.3f} ms | 1.00 |",
-        "",
     ]  # fmt: skip
-    return t_exact
+    lines += [f"| {label} | {1e3 * t[k]:.3f} ms | {t[k] / t['dipole']:.2f} |" for k, label in rows]
+    lines.append("")
+    return t["node"]
 
 
 CASES = [  # (reduced albedo, eta, g): nodes and points between them

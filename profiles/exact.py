@@ -19,7 +19,9 @@ in n and in six angular moments (mu_o^0 .. mu_o^5) of the exit cosine in air.  F
    histories longer than the simulation's cut n_max are closed by their
    diffusion asymptote (count density C n^-3/2 fixed by the mass the cut left,
    a Gaussian lateral spread whose variance per event is measured in the last
-   octave of the table, and the angular distribution of that octave);
+   octave of the table, and the angular distribution of that octave), summed
+   on fixed quadrature nodes in n (:data:`_TAIL_PANELS`) inside the table and
+   in closed form (:func:`tail_integral`) beyond its last radius;
 2. the bins' annulus averages become point values by correcting each for the
    local log slope and curvature of the profile, then a cubic in log r;
 3. the exit radiance towards a camera at mu_o is the least-squares
@@ -65,8 +67,6 @@ from .fresnel import fresnel_reflectance, normal_transmittance
 __all__ = ["HalfspaceTable", "table", "in_range", "multiple", "single", "single_flux", "peak", "totals"]
 
 TABLE_FORMAT = "layerlux.halfspace-table/1"
-#: nodes of the tail quadrature in ln n beyond the cut, and its span (n_max to n_max e^T)
-_TAIL_NODES, _TAIL_SPAN = 240, math.log(1e9)
 #: log bins at the low end whose slope extends the profile below the table
 _LOW_FIT = 4
 #: a relative level below which a table value counts as empty
@@ -165,6 +165,12 @@ class HalfspaceTable:
         return cls(gs, d["etas"].astype(float), x_edges, tuple(edges_l), tuple(Hs), tail_c, tail_k, tail_a,
                    np.array(nmax), prov)  # fmt: skip
 
+    @lru_cache(maxsize=1)
+    def bin_geometry(self) -> tuple[np.ndarray, np.ndarray]:
+        """(areas (X,), ln x at the centres (X,)) of the log bins (the first and last, open, bins left out)."""
+        e = self.x_edges[1:-1]
+        return np.pi * (e[1:] ** 2 - e[:-1] ** 2), np.log(np.sqrt(e[:-1] * e[1:]))
+
     # -- one node -------------------------------------------------------------------
     def count_weights(self, gi: int, a) -> np.ndarray:
         """Mean of a^n over each count bin of g node ``gi``, with the n^-3/2 density of returns, (NB,) or (C, NB).
@@ -199,18 +205,13 @@ class HalfspaceTable:
         return np.ascontiguousarray(H[..., 0] * np.maximum(factor, 0.0))
 
     @lru_cache(maxsize=64)
-    def _tail_matrix(self, gi: int, ei: int) -> tuple[np.ndarray, np.ndarray]:
-        """(n_k (K,), P (K, X)): tail quadrature nodes and the Rayleigh mass of every radial bin at each."""
-        n = _tail_nodes(int(self.n_max[gi]), _TAIL_SPAN, _TAIL_NODES)
-        kap = self.tail_kappa[gi, ei]
-        cdf = -np.expm1(-(self.x_edges[None, :] ** 2) / (kap * n[:, None]))
+    def _tail_matrix(self, gi: int, ei: int) -> np.ndarray:
+        """The Rayleigh mass of every radial bin at each node n_k of the tail's quadrature, (K, X)."""
+        n = (float(self.n_max[gi]) + 0.5) / _TAIL_U[0] ** 2
+        with np.errstate(under="ignore"):
+            cdf = -np.expm1(-(self.x_edges[None, :] ** 2) / (self.tail_kappa[gi, ei] * n[:, None]))
         cdf[:, -1] = 1.0
-        return n, np.diff(cdf, axis=1)
-
-    def tail_weights(self, gi: int, ei: int, a) -> tuple[np.ndarray, np.ndarray]:
-        """(n_k, weight_k): trapezoid weights of the tail mass C a^n n^-3/2 dn on the quadrature nodes, (K,) or (C, K)."""
-        n, w = tail_trapezoid(int(self.n_max[gi]), a)
-        return n, self.tail_c[gi, ei] * w
+        return np.diff(cdf, axis=1)
 
     def bin_mass(self, gi: int, ei: int, a: float, q: np.ndarray, key="unkeyed") -> np.ndarray:
         """Exit mass of every radial bin, projected on the angular vector q (M,), (X,) or (C, X) for C albedos.
@@ -219,35 +220,60 @@ class HalfspaceTable:
         """
         Hq = self._projected(gi, ei, key) if key != "unkeyed" else self.H[gi][ei] @ q
         mass = self.count_weights(gi, a) @ Hq.T
-        _, P = self._tail_matrix(gi, ei)
-        _, w = self.tail_weights(gi, ei, a)
-        return mass + (w @ P) * float(self.tail_ang[gi, ei] @ q)
+        w = tail_weights(int(self.n_max[gi]), a)
+        return mass + self.tail_c[gi, ei] * (w @ self._tail_matrix(gi, ei)) * float(self.tail_ang[gi, ei] @ q)
 
     @lru_cache(maxsize=64)
-    def _node_stack(self, gi: int, eis: tuple, key) -> tuple[np.ndarray, np.ndarray]:
-        """The projected tables of index nodes ``eis`` at g node ``gi``, stacked: (E', NB, X), and their tails'
-        Rayleigh masses scaled by C and the tail's angular factor, (E', K, X) (what :meth:`bin_mass` sums)."""
+    def _node_stack(self, gi: int, eis: tuple, key) -> np.ndarray:
+        """The projected tables of index nodes ``eis`` at g node ``gi`` and their tails' Rayleigh masses scaled by
+        C and the tail's angular factor, as one matrix (NB + K, E' X): what :meth:`bin_mass` sums, for one product
+        with the count and tail weights of every albedo (:meth:`bin_masses`)."""
         q = _q_vector(key, self.n_moments)
-        hq = np.stack([self._projected(gi, ei, key).T for ei in eis])
-        pt = np.stack([self._tail_matrix(gi, ei)[1] * (self.tail_c[gi, ei] * float(self.tail_ang[gi, ei] @ q))
+        hq = np.stack([self._projected(gi, ei, key).T for ei in eis])  # (E', NB, X)
+        pt = np.stack([self._tail_matrix(gi, ei) * (self.tail_c[gi, ei] * float(self.tail_ang[gi, ei] @ q))
                        for ei in eis])  # fmt: skip
-        return np.ascontiguousarray(hq), pt
+        both = np.concatenate([hq, pt], axis=1)  # (E', NB + K, X)
+        return np.ascontiguousarray(both.transpose(1, 0, 2).reshape(both.shape[1], -1))
+
+    @lru_cache(maxsize=16)
+    def _weight_nodes(self, gi: int):
+        """The count bins' 4-point rule and the tail's quadrature of g node ``gi`` as :func:`_albedo_weights`
+        takes them."""
+        N = float(self.n_max[gi]) + 0.5
+        return (*self._count_quadrature(gi), N / _TAIL_U[0] ** 2, 2.0 / math.sqrt(N) * _TAIL_U[1])
 
     def bin_masses(self, gi: int, eis: tuple, a: np.ndarray, key) -> np.ndarray:
         """:meth:`bin_mass` of C albedos at every index node of ``eis`` at once, (E', C, X); the count and
-        tail weights, which do not depend on the index, computed once."""
-        hq, pt = self._node_stack(gi, eis, key)
-        cw = self.count_weights(gi, a)  # (C, NB)
-        _, w = tail_trapezoid(int(self.n_max[gi]), a)  # (C, K)
-        return cw @ hq + w @ pt
+        tail weights, which do not depend on the index, computed once and applied in one matrix product."""
+        both = self._node_stack(gi, eis, key)
+        w = _albedo_weights(np.atleast_1d(np.asarray(a, float)), *self._weight_nodes(gi))  # (C, NB + K)
+        return (w @ both).reshape(w.shape[0], len(eis), -1).transpose(1, 0, 2)
 
     def tail_density(self, gi: int, ei: int, a, x: np.ndarray) -> np.ndarray:
         """The tail's exit density per unit reduced area at radii x (no angular factor), (n,) for one albedo,
-        (C, n) for an array of C."""
-        n, w = self.tail_weights(gi, ei, np.asarray(a, float))
+        (C, n) for an array of C: C / (pi kappa) int a^n n^-5/2 e^(-x^2 / (kappa n)) dn over n > n_max.
+
+        In closed form (:func:`tail_integral`) where x^2 >= 0.01 kappa N: far out the integrand is peaked in
+        n more sharply than the tail's quadrature nodes resolve (a few % off at 100 e-folds); nearer, where
+        the closed form would cancel, by the quadrature.
+        """
         kap = self.tail_kappa[gi, ei]
-        var = kap * n
-        return (w / (np.pi * var)) @ np.exp(-(x[None, :] ** 2) / var[:, None])
+        N = float(self.n_max[gi]) + 0.5
+        x = np.asarray(x, float)
+        b = x**2 / kap
+        a1 = np.atleast_1d(np.asarray(a, float))
+        out = np.empty((a1.size, x.size))
+        far = b >= 0.01 * N
+        if far.any():
+            out[:, far] = tail_integral(int(self.n_max[gi]), a1, b[far])[1]
+        if (~far).any():
+            n = N / _TAIL_U[0] ** 2
+            var = kap * n
+            with np.errstate(under="ignore"):
+                out[:, ~far] = (tail_weights(int(self.n_max[gi]), a1) / (np.pi * var)) @ np.exp(-b[~far][None, :] * kap / var[:, None])
+            out[:, ~far] *= np.pi * kap
+        out *= self.tail_c[gi, ei] / (np.pi * kap)
+        return out[0] if np.ndim(a) == 0 else out
 
 
 def unpack_g_node(d: dict, i: int):
@@ -259,21 +285,77 @@ def unpack_g_node(d: dict, i: int):
     return e, nb, d["H"][i, ..., :nb, :].astype(np.float64), int(e[-1] - 1), slice(max(nb - 6, 0), nb)
 
 
-def _tail_nodes(n_max: int, span: float, nodes: int) -> np.ndarray:
-    return (n_max + 0.5) * np.exp(np.linspace(0.0, span, nodes))
+#: the tail's quadrature over n > n_max: composite Gauss-Legendre in u = sqrt(N / n) (N = n_max + 1/2), on which
+#: a^n n^-3/2 dn = 2 N^-1/2 e^(-lambda N / u^2) du is smooth; the panels crowd towards u = 0 (a^n's fall at
+#: n ~ 1 / lambda for weak absorption) and u = 1 (its fall within the first n's for strong absorption).
+#: Against the closed form (:func:`tail_integral`), lambda N 0-40: the tail's mass
+#: within 1e-7, every bin's within 2e-5 (tests/test_exact.py).  (A trapezoid of 240 nodes in ln n, used before,
+#: was 0.6% off at lambda N = 2 and 25% at 19.)
+_TAIL_PANELS = (0.0, 0.001, 0.003, 0.01, 0.03, 0.1, 0.2, 0.4, 0.6, 0.8, 0.9, 0.96, 1.0)
+_TAIL_PER_PANEL = 6
 
 
-def tail_trapezoid(n_max: int, a, span: float = _TAIL_SPAN, nodes: int = _TAIL_NODES):
-    """(n_k, w_k): trapezoid weights in ln n of a^n n^-3/2 dn over n_max .. n_max e^span (the histories
-    longer than n_max, per unit of their constant C), (K,) or (C, K) for C albedos."""
-    n = _tail_nodes(n_max, span, nodes)
-    dt = span / (nodes - 1)
-    with np.errstate(under="ignore", divide="ignore"):
-        la = np.log(np.maximum(np.asarray(a, float), 0.0))[..., None]
-        w = np.exp(n * la) * n**-0.5 * dt  # a^n n^-3/2 dn with dn = n dt
-    w[..., 0] *= 0.5
-    w[..., -1] *= 0.5
-    return n, w
+def _tail_u_nodes() -> tuple[np.ndarray, np.ndarray]:
+    x, w = np.polynomial.legendre.leggauss(_TAIL_PER_PANEL)
+    lo, hi = np.array(_TAIL_PANELS[:-1])[:, None], np.array(_TAIL_PANELS[1:])[:, None]
+    return (0.5 * (lo + hi) + 0.5 * (hi - lo) * x).ravel(), (0.5 * (hi - lo) * w).ravel()
+
+
+_TAIL_U = _tail_u_nodes()
+
+
+def tail_weights(n_max: int, a) -> np.ndarray:
+    """Weights of the tail's quadrature nodes n_k = N / u_k^2: int_N^inf a^n n^-3/2 f(n) dn = sum_k w_k f(n_k)
+    (the histories longer than n_max, per unit of their constant C), (K,) or (C, K) for C albedos."""
+    N = float(n_max) + 0.5
+    with np.errstate(divide="ignore", under="ignore"):
+        lam = -np.log(np.clip(np.asarray(a, float), 0.0, 1.0))[..., None]
+        return 2.0 / math.sqrt(N) * _TAIL_U[1] * np.exp(-lam * N / _TAIL_U[0] ** 2)
+
+
+def tail_integral(n_max: int, a, b) -> tuple[np.ndarray, np.ndarray]:
+    """(I, J), (C, len(b)) for C albedos a, of the histories longer than n_max per unit of their constant C:
+
+        I(b) = int_N^inf a^n n^-3/2 e^(-b / n) dn,   J(b) = -dI/db = int_N^inf a^n n^-5/2 e^(-b / n) dn,
+
+    N = n_max + 1/2, in closed form.  I(0) is the tail's mass, I(x^2 / kappa) its part beyond radius x of a
+    Rayleigh spread of variance kappa n, J(x^2 / kappa) / (pi kappa) its density at x.  With lambda = -ln a,
+    A = sqrt(b / N), B = sqrt(lambda N) and G = e^(-lambda N - b / N), the integrals of the inverse Gaussian
+    distribution (its CDF: Chhikara & Folks, The Inverse Gaussian Distribution, 1989, ch. 2) give
+
+        I = sqrt(pi / b) / 2 (F1 - F2),   F1 = e^(-2 sqrt(lambda b)) erfc(B - A),   F2 = e^(2 sqrt(lambda b)) erfc(A + B),
+        J = sqrt(pi) / 2 [(F1 - F2) / (2 b^3/2) + sqrt(lambda) (F1 + F2) / b] - A G / b^3/2,
+        I(0) = 2 e^(-lambda N) (N^-1/2 - sqrt(pi lambda) erfcx(B)),
+
+    written with erfcx so that nothing overflows (e^(-+2 sqrt(lambda b)) erfc(B -+ A) = G erfcx(B -+ A)).  I is
+    accurate to ~1e-10 relative (against adaptive quadrature, tests/test_exact.py); both lose precision to
+    cancellation as A -> 0, J as eps / A^2 (use the quadrature there, :func:`tail_weights`).
+    """
+    from scipy.special import erfcx
+
+    N = float(n_max) + 0.5
+    a = np.atleast_1d(np.asarray(a, float))[:, None]
+    b = np.asarray(b, float)[None, :]
+    with np.errstate(divide="ignore"):
+        lam = -np.log(np.clip(a, 1e-300, 1.0))
+    s = np.sqrt(lam)
+    B = np.sqrt(lam * N)
+    bb = np.maximum(b, 1e-300)
+    A = np.sqrt(bb / N)
+    with np.errstate(under="ignore", over="ignore", invalid="ignore", divide="ignore"):
+        G = np.exp(-lam * N - bb / N)
+        up = B >= A
+        f1 = np.where(up, G * erfcx(np.where(up, B - A, 0.0)),
+                      2.0 * np.exp(-2.0 * s * np.sqrt(bb)) - G * erfcx(np.where(up, 0.0, A - B)))  # fmt: skip
+        f2 = G * erfcx(A + B)
+        i_b = 0.5 * np.sqrt(np.pi / bb) * (f1 - f2)
+        i_0 = 2.0 * np.exp(-lam * N) * (1.0 / math.sqrt(N) - np.sqrt(np.pi * lam) * erfcx(B))
+        b32 = bb**1.5
+        j_b = 0.5 * math.sqrt(np.pi) * ((f1 - f2) / (2.0 * b32) + s * (f1 + f2) / bb) - A * G / b32
+    dead = a <= 0.0
+    i_b = np.where(dead, 0.0, np.where(b > 0, i_b, i_0))
+    j_b = np.where(dead | (b <= 0), 0.0, np.nan_to_num(j_b, nan=0.0, posinf=0.0))
+    return i_b, j_b
 
 
 _x4, _w4 = np.polynomial.legendre.leggauss(4)
@@ -281,7 +363,8 @@ _GL4 = (_x4, _w4)
 
 
 def _count_quadrature(edges: np.ndarray):
-    """(n (NB, 4), normalised weights x n^-3/2 (NB, 4), one-n bins (NB,) bool, their n): the 4-point rule per bin."""
+    """(n (NB, 4), normalised weights x n^-3/2 (NB, 4), one-n bins (NB,) bool, their n (NB,), 0 elsewhere): the
+    4-point rule per bin."""
     e = np.asarray(edges, float)
     lo, hi = e[:-1] - 0.5, e[1:] - 0.5
     x, w = _GL4
@@ -289,18 +372,39 @@ def _count_quadrature(edges: np.ndarray):
     wd = w * n**-1.5
     wd = wd / wd.sum(axis=-1, keepdims=True)
     single = e[1:] - e[:-1] == 1  # bins of one n: exact
-    return n, wd, single, e[:-1][single]
+    return np.ascontiguousarray(n), np.ascontiguousarray(wd), single, np.where(single, e[:-1], 0.0)
+
+
+_NO_TAIL = (np.zeros(0), np.zeros(0))
 
 
 def _weights_of(quad, a) -> np.ndarray:
-    n, wd, single, n_single = quad
-    a = np.asarray(a, float)
-    with np.errstate(divide="ignore"):
-        c = -np.log(np.maximum(a, 0.0))[..., None, None]  # inf for a = 0: every weight 0
-    with np.errstate(invalid="ignore", over="ignore"):
-        out = (wd * np.exp(-c * n)).sum(axis=-1)
-        out[..., single] = np.exp(-c[..., 0] * n_single)
-    return np.nan_to_num(out, nan=0.0)
+    """The count weights of :func:`count_weights` from a bin rule of :func:`_count_quadrature`."""
+    out = _albedo_weights(np.atleast_1d(np.asarray(a, float)), *quad, *_NO_TAIL)
+    return out[0] if np.ndim(a) == 0 else out
+
+
+@numba.njit(cache=True)
+def _albedo_weights(a, n, wd, single, n_single, n_tail, w_tail):
+    """Per albedo (C,), the count bins' weights (the mean of a^n over each bin by its 4-point rule, or a^n for a
+    bin of one n) then the tail nodes' (:func:`tail_weights`), (C, NB + K): the rows that multiply
+    :meth:`HalfspaceTable._node_stack`."""
+    C, NB, K = a.size, n.shape[0], n_tail.size
+    out = np.zeros((C, NB + K))
+    for c in range(C):
+        la = math.log(a[c]) if a[c] > 0.0 else -math.inf
+        for b in range(NB):
+            if single[b]:
+                v = math.exp(la * n_single[b])
+            else:
+                v = 0.0
+                for j in range(n.shape[1]):
+                    v += wd[b, j] * math.exp(la * n[b, j])
+            out[c, b] = 0.0 if math.isnan(v) else v
+        for k in range(K):
+            v = w_tail[k] * math.exp(la * n_tail[k])
+            out[c, NB + k] = 0.0 if math.isnan(v) else v
+    return out
 
 
 def count_weights(edges: np.ndarray, a) -> np.ndarray:
@@ -367,44 +471,54 @@ def _bins_to_points(mass: np.ndarray, x_edges: np.ndarray, dln: float) -> tuple[
     area = np.pi * (e[1:] ** 2 - e[:-1] ** 2)
     m = np.ascontiguousarray(mass[..., 1:-1], dtype=float)
     t = np.log(np.sqrt(e[:-1] * e[1:]))
+    return t, _point_values(m.reshape(-1, m.shape[-1]), area, float(dln)).reshape(m.shape)
+
+
+def _point_values(m: np.ndarray, area: np.ndarray, dln: float) -> np.ndarray:
+    """The rule of :func:`_bins_to_points` for rows of bin masses m (R, X): ln of the mean density less ln of
+    the mean-to-centre ratio, the mean of exp((s + 2) tau + k tau^2 / 2) over the bin by the 8-point rule in
+    tau = ln(x / x_centre) (s, k: slope and curvature of the log mean density, :func:`_log_slope_curvature`);
+    -inf where empty.  The exponentials are numpy's (several times faster than compiled scalar ones)."""
     tau = 0.5 * dln * _GL8[0]
     w = 0.5 * dln * _GL8[1]
-    y = _centre_values(m.reshape(-1, m.shape[-1]), area, float(dln), tau, w, float((w * np.exp(2.0 * tau)).sum()))
-    return t, y.reshape(m.shape)
+    den = float((w * np.exp(2.0 * tau)).sum())
+    with np.errstate(divide="ignore", invalid="ignore"):
+        y = np.log(np.where(m > _EMPTY, m, np.nan) / area)
+    ex = _log_slope_curvature(y, dln, tau)
+    with np.errstate(over="ignore"):
+        np.exp(ex, out=ex)
+    with np.errstate(invalid="ignore"):
+        out = y - np.log((ex @ w) / den)
+    out[~np.isfinite(out)] = -np.inf
+    return out
 
 
 @numba.njit(cache=True)
-def _centre_values(m, area, dln, tau, w, den):
-    """The per-row work of :func:`_bins_to_points` (R, X): ln of the mean density, its slope (central
-    differences, one-sided at the ends) and curvature (0 at the ends), each 0 where undefined, the curvature
-    clipped to +-200, and the mean-to-centre correction by the 8-point rule."""
-    R, X = m.shape
-    y = np.empty((R, X))
-    out = np.empty((R, X))
+def _log_slope_curvature(y, dln, tau):
+    """The exponents (s + 2) tau_j + k tau_j^2 / 2 (R, X, J) of :func:`_point_values`' rule for log mean
+    densities y (R, X) (nan where empty): s the slope of the log in ln x (central differences, one-sided at the
+    ends), k its curvature (0 at the ends), each 0 where undefined, k clipped to +-200."""
+    R, X = y.shape
+    J = tau.size
+    ex = np.empty((R, X, J))
     for r in range(R):
         for i in range(X):
-            y[r, i] = math.log(m[r, i] / area[i]) if m[r, i] > _EMPTY else math.nan
-        for i in range(X):
             if X < 2:
-                s = 0.0
+                v = 0.0
             elif i == 0:
-                s = (y[r, 1] - y[r, 0]) / dln
+                v = (y[r, 1] - y[r, 0]) / dln
             elif i == X - 1:
-                s = (y[r, X - 1] - y[r, X - 2]) / dln
+                v = (y[r, X - 1] - y[r, X - 2]) / dln
             else:
-                s = (y[r, i + 1] - y[r, i - 1]) / (2.0 * dln)
-            if math.isnan(s):
-                s = 0.0
+                v = (y[r, i + 1] - y[r, i - 1]) / (2.0 * dln)
+            sl = 0.0 if math.isnan(v) else v
             k = 0.0
             if 0 < i < X - 1:
                 k = (y[r, i + 1] - 2 * y[r, i] + y[r, i - 1]) / dln**2
                 k = 0.0 if math.isnan(k) else min(max(k, -200.0), 200.0)
-            num = 0.0
-            for j in range(tau.size):
-                num += w[j] * math.exp((s + 2.0) * tau[j] + 0.5 * k * tau[j] ** 2)
-            v = y[r, i] - math.log(num / den)
-            out[r, i] = v if math.isfinite(v) else -math.inf
-    return out
+            for j in range(J):
+                ex[r, i, j] = (sl + 2.0) * tau[j] + 0.5 * k * tau[j] * tau[j]
+    return ex
 
 
 _x8, _w8 = np.polynomial.legendre.leggauss(8)
@@ -430,50 +544,29 @@ def _interp_log(t: np.ndarray, y: np.ndarray, to: np.ndarray, low_slope) -> np.n
 
 @numba.njit(cache=True)
 def _hermite_rows(t0, h, y, to, low_slope):
-    C, n = y.shape
+    """:func:`_interp_log`'s rows: y (C, X) at to (C, m), with :func:`_row_cubics`' coefficients."""
+    C, X = y.shape
     m = to.shape[1]
     out = np.empty((C, m))
-    d = np.zeros(n)
+    coef = np.empty((max(X - 1, 1), 4))
+    d = np.zeros(X)
+    inv_h = 1.0 / h
     for c in range(C):
-        for k in range(n):
-            fk = np.isfinite(y[c, k])
-            left = k > 0 and np.isfinite(y[c, k - 1])
-            right = k < n - 1 and np.isfinite(y[c, k + 1])
-            if fk and left and right:
-                d[k] = 0.5 * (y[c, k + 1] - y[c, k - 1])
-            elif fk and right:
-                d[k] = y[c, k + 1] - y[c, k]
-            elif fk and left:
-                d[k] = y[c, k] - y[c, k - 1]
-            else:
-                d[k] = 0.0
-        first = -1
-        for k in range(n):
-            if np.isfinite(y[c, k]):
-                first = k
-                break
+        yc = y[c]
+        first = _row_cubics(yc, coef, d)
+        low = low_slope[c]
         for p in range(m):
-            s = (to[c, p] - t0) / h
-            if s < 0.0:
-                out[c, p] = -np.inf if first < 0 else y[c, first] + low_slope[c] * (to[c, p] - (t0 + first * h))
-                continue
-            if s > n - 1:
-                out[c, p] = -np.inf
-                continue
-            i = int(s)
-            if i > n - 2:
-                i = n - 2
-            u = s - i
-            y0 = y[c, i]
-            y1 = y[c, i + 1]
-            if not (np.isfinite(y0) and np.isfinite(y1)):
-                out[c, p] = -np.inf
-                continue
-            d0 = d[i]
-            d1 = d[i + 1]
-            c2 = 3.0 * (y1 - y0) - 2.0 * d0 - d1
-            c3 = 2.0 * (y0 - y1) + d0 + d1
-            out[c, p] = ((c3 * u + c2) * u + d0) * u + y0
+            lx = to[c, p]
+            sx = (lx - t0) * inv_h
+            if sx < 0.0:
+                out[c, p] = -math.inf if first < 0 else yc[first] + low * (lx - (t0 + first * h))
+            elif sx > X - 1:
+                out[c, p] = -math.inf
+            else:
+                i = min(int(sx), X - 2)
+                u = sx - i
+                c0 = coef[i, 0]
+                out[c, p] = c0 if c0 == -math.inf else ((coef[i, 3] * u + coef[i, 2]) * u + coef[i, 1]) * u + c0
     return out
 
 
@@ -532,53 +625,176 @@ def multiple(sigma_a, sigma_s_prime, eta: float, g: float, r_mm: np.ndarray, vie
     else:
         key = ("view", float(view_deg))
     q = _q_vector(key, tab.n_moments)
-    u = np.asarray(r_mm, float)[None, :] * st_p[:, None]  # (C, n): radii in transport mean free paths
-    gidx, gw = _lagrange(tab.g, g, G_ORDER)
-    eidx, ew = _lagrange(tab.etas, eta, 3)
-    logs = np.zeros(u.shape)
-    zero = np.zeros(u.shape, bool)
-    for gi, wg in zip(gidx, gw):
+    r = np.ascontiguousarray(np.asarray(r_mm, float))
+    gidx, gw = _stencil("g", float(g), G_ORDER)
+    eidx, ew = _stencil("eta", float(eta), 3)
+    eis = tuple(int(e) for e in eidx)
+    area, t = tab.bin_geometry()
+    # per g node, the profile in reduced units on the bins' centres with the index nodes combined (every
+    # channel at once), its low-end slope, and the node's scale ln c_g of the radius and 2 ln(sigma_t' c_g)
+    # of the density
+    G, C = len(gidx), sa.size
+    ys, slopes = np.empty((G, C, t.size)), np.empty((G, C))
+    ln_c, ln_scale = np.empty((G, C)), np.empty((G, C))
+    ln_st = np.log(st_p)
+    for k, gi in enumerate(gidx):
         a_g, c_g = _reduced_albedo_to_node(ap, float(tab.g[gi]))
-        # below a tenth of the table's lowest radius (3e-4 transport mean free paths) the profile is held: the
-        # low-order scattering's r^-1 rise towards the entry point has no finite value at r = 0
-        lx = np.log(np.maximum(u * c_g[:, None], 0.1 * float(tab.x_edges[1])))
-        # combine the index nodes on the bins' centres (shared by every index at this g), then interpolate once
-        # (the bins' masses of every index node go through _bins_to_points together)
-        masses = tab.bin_masses(gi, tuple(int(e) for e in eidx), a_g, key)  # (E', C, X)
-        t, ys = _bins_to_points(masses, tab.x_edges, tab.dln_x)
-        slopes = _low_slopes(t, ys.reshape(-1, ys.shape[-1])).reshape(ys.shape[:2])  # (E', C)
-        y = 0.0
-        slope = 0.0
-        for k, we in enumerate(ew):
-            with np.errstate(invalid="ignore"):
-                y = y + we * ys[k]
-            slope = slope + we * slopes[k]
-        yo = _interp_log(t, y, lx, np.clip(slope, -1.5, 0.0))
-        beyond = lx > t[-1]
-        chans = np.nonzero(beyond.any(axis=1))[0]
-        if chans.size:
-            # beyond the table only the diffusion asymptote is left: evaluated on one grid of 64 radii (per
-            # channel when there are few of them) across the span asked for, every channel and index node at
-            # once, and interpolated in log-log (its log is smooth there: a mixture of Gaussians in x)
-            lt_all = lx[beyond]
-            lt_grid = np.linspace(lt_all.min(), lt_all.max(), 64) if lt_all.size > 64 else np.unique(lt_all)
-            lt = 0.0
-            for ei, we in zip(eidx, ew):
-                dens = tab.tail_density(gi, ei, a_g[chans], np.exp(lt_grid)) * float(tab.tail_ang[gi, ei] @ q)
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    lt = lt + we * np.log(np.maximum(dens, 0.0))  # (len(chans), grid)
-            for k, c in enumerate(chans):
-                fin = np.isfinite(lt[k])
-                req = lx[c, beyond[c]]
-                v = np.interp(req, lt_grid[fin], lt[k][fin]) if fin.sum() >= 2 else np.full(req.size, -np.inf)
-                v[req > lt_grid[fin].max(initial=-np.inf)] = -np.inf
-                yo[c, beyond[c]] = v
-        zero |= ~np.isfinite(yo)
-        # density per unit area in r: (sigma_t' c_g)^2 times that per unit reduced area
-        logs += wg * (np.where(np.isfinite(yo), yo, 0.0) + 2.0 * np.log(st_p * c_g)[:, None])
-    out = np.exp(logs)
-    out[zero] = 0.0
+        masses = tab.bin_masses(gi, eis, a_g, key)  # (E', C, X + 2)
+        ys[k], slope = _node_profile(np.ascontiguousarray(masses[..., 1:-1]), area, tab.dln_x, t, ew)
+        slopes[k] = np.clip(slope, -1.5, 0.0)
+        ln_c[k] = np.log(c_g)
+        ln_scale[k] = 2.0 * (ln_st + ln_c[k])
+    with np.errstate(divide="ignore"):
+        ln_r = np.log(r)
+    # below a tenth of the table's lowest radius (3e-4 transport mean free paths) the profile is held: the
+    # low-order scattering's r^-1 rise towards the entry point has no finite value at r = 0
+    ln_floor = math.log(0.1 * float(tab.x_edges[1]))
+    over = np.empty((0, 0, 0))
+    if r.size and float(ln_r.max()) + float((ln_st[None, :] + ln_c).max()) > t[-1]:
+        over = np.full((G, C, r.size), -np.inf)
+        for k in range(G):
+            lx = np.maximum(ln_r[None, :] + (ln_st + ln_c[k])[:, None], ln_floor)
+            if (lx > t[-1]).any():
+                _tail_beyond(tab, int(gidx[k]), eidx, ew, ap, q, lx, t[-1], over[k])
+    logs, dark = _profile_sum(float(t[0]), float(t[1] - t[0]), ys, slopes, ln_c, ln_st, ln_r, ln_floor,
+                              np.asarray(gw, float), ln_scale, over)  # fmt: skip
+    out = np.exp(logs, out=logs)
+    out[dark] = 0.0
     return out[0] if scalar else out
+
+
+def _tail_beyond(tab: HalfspaceTable, gi: int, eidx, ew, ap, q, lx: np.ndarray, t_end: float, yo: np.ndarray):
+    """Beyond the table (ln x > t_end) only the diffusion asymptote is left: written into yo (C, n) in place.
+
+    Evaluated at every such radius (the closed form of :meth:`HalfspaceTable.tail_density` is vectorised; an
+    interpolation grid of 64 radii, used before, was 1-13% off where the asymptote turns from Gaussian to
+    exponential in x), the index nodes combined in log as inside the table.
+    """
+    a_g, _ = _reduced_albedo_to_node(ap, float(tab.g[gi]))
+    for c in np.nonzero((lx > t_end).any(axis=1))[0]:
+        beyond = lx[c] > t_end
+        x = np.exp(lx[c, beyond])
+        lt = 0.0
+        for ei, we in zip(eidx, ew):
+            dens = tab.tail_density(gi, ei, float(a_g[c]), x) * float(tab.tail_ang[gi, ei] @ q)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lt = lt + we * np.log(np.maximum(dens, 0.0))
+        yo[c, beyond] = np.where(np.isfinite(lt), lt, -np.inf)
+
+
+def _node_profile(m, area, dln, t, ew):
+    """One g node's log profile at the bins' centres, (C, X), and its low-end slope (C,), from the bins'
+    masses of its index nodes m (E', C, X): each node's point values (:func:`_point_values`) and slope
+    (:func:`_low_slopes`) combined with the Lagrange weights ew; -inf where any index node is empty."""
+    E, C, X = m.shape
+    return _combine_index_nodes(_point_values(m.reshape(E * C, X), area, dln).reshape(E, C, X), t, ew)
+
+
+@numba.njit(cache=True)
+def _combine_index_nodes(yk, t, ew):
+    """(y (C, X), slope (C,)): the index nodes' log profiles yk (E', C, X) (non-finite: empty) and low-end
+    slopes combined with the weights ew; -inf where any node is empty."""
+    E, C, X = yk.shape
+    y = np.zeros((C, X))
+    slope = np.zeros(C)
+    for k in range(E):
+        row = np.empty((C, X))
+        for c in range(C):
+            for i in range(X):
+                row[c, i] = yk[k, c, i] if math.isfinite(yk[k, c, i]) else -math.inf
+        sk = _low_slopes(t, row)
+        for c in range(C):
+            slope[c] += ew[k] * sk[c]
+            for i in range(X):
+                y[c, i] = y[c, i] + ew[k] * row[c, i] if math.isfinite(row[c, i]) else -math.inf
+    return y, slope
+
+
+@numba.njit(cache=True)
+def _row_cubics(y, coef, d):
+    """Each interval's cubic Hermite coefficients (X - 1, 4) of a log profile y (X,) on a uniform grid, with
+    slopes of central differences (one-sided next to an empty bin); an interval touching an empty bin gets -inf.
+    Returns the first finite bin (-1 if none).  Evaluated by :func:`_hermite_rows` and :func:`_profile_sum`: below the grid a power law of the given low-end slope from the first finite bin."""
+    X = y.size
+    for j in range(X):
+        fk = math.isfinite(y[j])
+        left = j > 0 and math.isfinite(y[j - 1])
+        right = j < X - 1 and math.isfinite(y[j + 1])
+        if fk and left and right:
+            d[j] = 0.5 * (y[j + 1] - y[j - 1])
+        elif fk and right:
+            d[j] = y[j + 1] - y[j]
+        elif fk and left:
+            d[j] = y[j] - y[j - 1]
+        else:
+            d[j] = 0.0
+    for j in range(X - 1):
+        y0, y1 = y[j], y[j + 1]
+        if math.isfinite(y0) and math.isfinite(y1):
+            coef[j, 0] = y0
+            coef[j, 1] = d[j]
+            coef[j, 2] = 3.0 * (y1 - y0) - 2.0 * d[j] - d[j + 1]
+            coef[j, 3] = 2.0 * (y0 - y1) + d[j] + d[j + 1]
+        else:
+            coef[j, 0] = -math.inf
+            coef[j, 1] = coef[j, 2] = coef[j, 3] = 0.0
+    for j in range(X):
+        if math.isfinite(y[j]):
+            return j
+    return -1
+
+
+@numba.njit(cache=True)
+def _profile_sum(t0, h, ys, slopes, ln_c, ln_st, ln_r, ln_floor, gw, ln_scale, over):
+    """The g nodes' weighted log densities per unit area at every radius (C, n), and where any node has no light.
+
+    Node k's ln f per unit reduced area (ys (G', C, X) on the uniform grid t0 + j h) is read at ln x =
+    max(ln r + ln sigma_t' + ln c_g, ln_floor) by cubic Hermite interpolation (:func:`_row_cubics`); below
+    the grid a power law of slope ``slopes``; beyond it the value in ``over`` (G', C, n) (the diffusion
+    asymptote, :func:`_tail_beyond`), which may be empty when no radius lies beyond (no light there then).  The sum is
+    sum_k gw_k (ln f_k + ln_scale_k).
+    """
+    G, C, X = ys.shape
+    n = ln_r.size
+    s = np.zeros((C, n))
+    dark = np.zeros((C, n), np.bool_)
+    inv_h = 1.0 / h
+    coef = np.empty((X - 1, 4))
+    d = np.zeros(X)
+    sx = np.empty(n)
+    for k in range(G):
+        for c in range(C):
+            y = ys[k, c]
+            first = _row_cubics(y, coef, d)
+            shift = ln_st[c] + ln_c[k, c]
+            low = slopes[k, c]
+            base = ln_scale[k, c]
+            wk = gw[k]
+            for p in range(n):
+                sx[p] = (max(ln_r[p] + shift, ln_floor) - t0) * inv_h
+            for p in range(n):
+                q = sx[p]
+                if q < 0.0:
+                    v = -math.inf if first < 0 else y[first] + low * (q - first) * h
+                elif q > X - 1:
+                    v = over[k, c, p] if over.shape[0] > 0 else -math.inf
+                else:
+                    i = min(int(q), X - 2)
+                    u = q - i
+                    v = ((coef[i, 3] * u + coef[i, 2]) * u + coef[i, 1]) * u + coef[i, 0]
+                if math.isfinite(v):
+                    s[c, p] += wk * (v + base)
+                else:
+                    dark[c, p] = True
+    return s, dark
+
+
+@lru_cache(maxsize=512)
+def _stencil(axis: str, x: float, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_lagrange` on the shipped table's g ("g") or index ("eta") nodes, cached (a fit asks the same
+    few values again and again)."""
+    tab = table()
+    return _lagrange(tab.g if axis == "g" else tab.etas, x, order)
 
 
 @lru_cache(maxsize=64)
@@ -601,7 +817,7 @@ def _hg(cos_s, g: float):
     return (1.0 - g * g) / (4.0 * np.pi * (1.0 + g * g - 2.0 * g * cos_s) ** 1.5)
 
 
-def single(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.ndarray, view_deg: float,
+def single(sigma_a, sigma_s_prime, eta: float, g: float, r_mm: np.ndarray, view_deg: float,
            cone_deg: float = 0.0, depth_mm: float = math.inf) -> np.ndarray:  # fmt: skip
     """Single scattering's Q(r) = pi L / P_incident at r > 0 towards a camera at ``view_deg`` (ring average), (n,).
 
@@ -609,24 +825,44 @@ def single(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm: np.
     ``cone_deg`` > 0 (view 0): averaged over the exit cone [0, cone_deg] with
     the weight cos(theta) dOmega, by Gauss-Legendre quadrature in sin^2(theta).
     ``depth_mm``: only events above this depth (the top layer of a stack: light
-    scattered at depth z leaves at r = z tan(theta_i)).
+    scattered at depth z leaves at r = z tan(theta_i)).  For a half-space
+    ``sigma_a`` and ``sigma_s_prime`` may be arrays of C channels: (C, n).
     """
     r = np.asarray(r_mm, float)
-    if cone_deg > 0 and not math.isfinite(depth_mm):
-        # a half-space under a cone: Q_1 = a sigma_t^2 F(sigma_t r), F tabulated once per (eta, g, cone)
-        sigma_s = sigma_s_prime / (1.0 - g)
-        sigma_t = sigma_a + sigma_s
+    if math.isfinite(depth_mm):
+        return _single_nodes(float(sigma_a), float(sigma_s_prime), eta, g, r, view_deg, cone_deg, depth_mm)
+    scalar = np.ndim(sigma_a) == 0 and np.ndim(sigma_s_prime) == 0
+    sigma_s = np.atleast_1d(np.asarray(sigma_s_prime, float))[:, None] / (1.0 - g)
+    sigma_t = np.atleast_1d(np.asarray(sigma_a, float))[:, None] + sigma_s
+    rho = sigma_t * r[None, :]
+    f = np.zeros(rho.shape)
+    # a half-space: Q_1 = a sigma_t^2 F(sigma_t r)
+    if cone_deg > 0:
+        # F tabulated once per (eta, g, cone)
         lt, lf, lo, hi = _single_cone_table(float(eta), float(g), float(cone_deg))
-        rho = sigma_t * r
-        out = np.zeros(r.size)
         live = (rho > 0) & (rho < hi)
         with np.errstate(divide="ignore"):
             lr = np.log(np.where(live, rho, 1.0))
         # below the table's first radius every node's exponential is 1: F falls as 1 / rho
-        f = np.where(lr < lt[0], lf[0] - (lr - lt[0]), np.interp(lr, lt, lf))
-        out[live] = (sigma_s / sigma_t) * sigma_t**2 * np.exp(f[live])
-        return out
-    return _single_nodes(sigma_a, sigma_s_prime, eta, g, r, view_deg, cone_deg, depth_mm)
+        f[live] = np.exp(np.where(lr < lt[0], lf[0] - (lr - lt[0]), np.interp(lr, lt, lf))[live])
+    elif view_deg > 0:
+        amp, rate = _single_view(float(eta), float(g), float(view_deg))
+        # beyond rho * rate = 750 the exponential underflows to 0: those radii are not computed
+        live = (rho > 0) & (rho * rate < 750.0)
+        f[live] = amp * np.exp(-rho[live] * rate) / rho[live]
+    out = (sigma_s / sigma_t) * sigma_t**2 * f
+    return out[0] if scalar else out
+
+
+@lru_cache(maxsize=64)
+def _single_view(eta: float, g: float, view_deg: float) -> tuple[float, float]:
+    """(amp, rate) of a half-space's single scattering towards a camera at view_deg > 0: F(rho) =
+    amp e^(-rate rho) / rho (the one-node case of :func:`_single_nodes`, the albedo and sigma_t^2 left out)."""
+    sin_i = math.sin(math.radians(view_deg)) / eta
+    mu_i = math.sqrt(1.0 - sin_i * sin_i)
+    tan_i = sin_i / mu_i
+    amp = float(normal_transmittance(eta)) * float(_fresnel_t(np.array([mu_i]), eta)[0]) * float(_hg(-mu_i, g))
+    return amp / (2.0 * eta * eta * mu_i * tan_i), (1.0 + 1.0 / mu_i) / tan_i
 
 
 #: points of the cone-averaged single-scattering table (linear interpolation of ln F in ln rho)
@@ -720,9 +956,42 @@ def single_flux(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r_mm
     z ~ rho of a point near the beam and the exponential tail.  ``depth_mm``:
     events above this depth only (the top layer of a stack): the integral
     ends there.  Within 1e-6 optical radii of the beam, where R_1 ~ 1/r, the
-    value is the average over that disc.
+    value is the average over that disc.  For a half-space (no ``depth_mm``)
+    R_1 = a sigma_t^2 F(sigma_t r), and F is tabulated once per (eta, g) by
+    that quadrature (:func:`_single_flux_table`; within 3e-5 of it where R_1
+    is above 1e-12 of its peak, 3e-4 far below, tested).
     """
+    if math.isfinite(depth_mm):
+        return _single_flux_quadrature(sigma_a, sigma_s_prime, eta, g, np.asarray(r_mm, float), depth_mm)
     r = np.asarray(r_mm, float)
+    sigma_s = sigma_s_prime / (1.0 - g)
+    st = sigma_a + sigma_s
+    lt, lf, hi = _single_flux_table(float(eta), float(g))
+    rho = st * r
+    out = np.zeros(r.size)
+    live = rho < hi
+    with np.errstate(divide="ignore"):
+        lr = np.log(np.maximum(rho[live], _RHO_CORE))
+    out[live] = (sigma_s / st) * st**2 * np.exp(np.interp(lr, lt, lf))
+    out[live & (rho < _RHO_CORE)] *= 2.0  # the disc average inside the core (see _single_flux_quadrature)
+    return out
+
+
+@lru_cache(maxsize=32)
+def _single_flux_table(eta: float, g: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """(ln rho nodes, ln F, rho_hi): F(rho) = R_1 / (a sigma_t^2) of a half-space, by the quadrature of
+    :func:`_single_flux_quadrature` (a = 1, sigma_t = 1), on log-spaced nodes from the core's radius (near the
+    beam F ~ 1 / rho) merged with evenly spaced ones (far out ln F bends as -rho); zero beyond rho_hi."""
+    hi = 740.0
+    rho = np.union1d(np.geomspace(_RHO_CORE, hi, _SINGLE_TABLE_POINTS), np.linspace(0.0, hi, _SINGLE_TABLE_POINTS)[1:])
+    f = _single_flux_quadrature(0.0, 1.0 - g, eta, g, rho, math.inf)
+    with np.errstate(divide="ignore"):
+        return np.log(rho), np.log(np.maximum(f, 1e-300)), hi
+
+
+def _single_flux_quadrature(sigma_a: float, sigma_s_prime: float, eta: float, g: float, r: np.ndarray,
+                            depth_mm: float) -> np.ndarray:  # fmt: skip
+    """:func:`single_flux` by its quadrature in depth at every radius."""
     sigma_s = sigma_s_prime / (1.0 - g)
     st = sigma_a + sigma_s
     a = sigma_s / st

@@ -55,7 +55,7 @@ from importlib import resources
 
 import numpy as np
 
-from .exact import (RADIANCE_MOMENTS, _hg, _lagrange, _reduced_albedo_to_node, count_weights, tail_trapezoid,
+from .exact import (RADIANCE_MOMENTS, _hg, _lagrange, _reduced_albedo_to_node, count_weights, tail_weights,
                     unpack_g_node)
 from .fresnel import fresnel_reflectance
 
@@ -66,10 +66,6 @@ TABLE_FORMAT = "layerlux.incidence-table/1"
 
 #: internal entering cosines of the tables (the lowest is held below it)
 MU_NODES = (1.0, 0.85, 0.7, 0.55, 0.4, 0.25, 0.1)
-
-#: tail closure quadrature (exact.tail_trapezoid): nodes over n_max .. n_max e^span
-_TAIL_SPAN = 8.0
-_TAIL_NODES = 65
 
 
 @dataclass(frozen=True)
@@ -113,7 +109,7 @@ class IncidenceTable:
 
     def tail_total(self, gi: int, a: np.ndarray) -> np.ndarray:
         """Mass of the histories longer than n_max for albedos a, (C,) per (E, U): (C, E, U)."""
-        _, w = tail_trapezoid(int(self.n_max[gi]), np.atleast_1d(np.asarray(a, float)), _TAIL_SPAN, _TAIL_NODES)
+        w = tail_weights(int(self.n_max[gi]), np.atleast_1d(np.asarray(a, float)))  # (C, K)
         return w.sum(axis=1)[:, None, None] * self.tail_c[gi][None]
 
     def moments(self, gi: int, a: np.ndarray) -> np.ndarray:

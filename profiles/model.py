@@ -615,7 +615,7 @@ def _tables_radiance(layer: Layer, eta: float, r: np.ndarray, view_deg: float, c
     sa, ssp = np.asarray(layer.sigma_a, float)[ch], np.asarray(layer.sigma_s_prime, float)[ch]
     t_in = float(normal_transmittance(eta))
     q = t_in * _exact.multiple(sa, ssp, eta, layer.g, r, view_deg, cone_deg)
-    return q + np.stack([_exact.single(float(a), float(b), eta, layer.g, r, view_deg, cone_deg) for a, b in zip(sa, ssp)])
+    return q + _exact.single(sa, ssp, eta, layer.g, r, view_deg, cone_deg)
 
 
 def radiance_peak(stack: LayerStack, *, view_deg: float = 0.0, cone_deg: float = 0.0, model: str = "auto",

@@ -251,3 +251,110 @@ def test_index_nodes_at_once_equal_one_at_a_time():
     rows[1, :3] = -np.inf  # an empty start: the slope comes from the next finite bins
     want = [exact._low_slope(t, row) for row in rows]
     np.testing.assert_allclose(exact._low_slopes(t, rows), want, rtol=1e-12)
+
+
+def _multiple_node_by_node(sa, ssp, eta, g, r, view_deg):
+    """multiple() the long way: every (g, index) node's bins through bin_mass and _bins_to_points one at a time,
+    the index nodes combined on the bins' centres, each g node interpolated at its own radii (_interp_log),
+    and beyond the table the tail's density evaluated at every radius (no interpolation grid)."""
+    tab = exact.table()
+    key = None if view_deg is None else ("view", float(view_deg))
+    q = exact._q_vector(key, tab.n_moments)
+    st_p = sa + ssp
+    ap = ssp / st_p
+    gidx, gw = exact._lagrange(tab.g, g, exact.G_ORDER)
+    eidx, ew = exact._lagrange(tab.etas, eta, 3)
+    logs = np.zeros((sa.size, r.size))
+    dark = np.zeros(logs.shape, bool)
+    for gi, wg in zip(gidx, gw):
+        a_g, c_g = exact._reduced_albedo_to_node(ap, float(tab.g[gi]))
+        lx = np.log(np.maximum(r[None, :] * (st_p * c_g)[:, None], 0.1 * tab.x_edges[1]))
+        y, slope, tail = 0.0, 0.0, 0.0
+        for ei, we in zip(eidx, ew):
+            t, ys = exact._bins_to_points(tab.bin_mass(gi, ei, a_g, q, key), tab.x_edges, tab.dln_x)
+            with np.errstate(invalid="ignore"):
+                y = y + we * ys
+            slope = slope + we * np.array([exact._low_slope(t, row) for row in ys])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                dens = np.array([tab.tail_density(gi, ei, a_g[c], np.exp(lx[c])) for c in range(sa.size)])
+                tail = tail + we * np.log(dens * float(tab.tail_ang[gi, ei] @ q))
+        yo = exact._interp_log(t, y, lx, np.clip(slope, -1.5, 0.0))
+        beyond = lx > t[-1]
+        yo[beyond] = tail[beyond]
+        dark |= ~np.isfinite(yo)
+        logs += wg * (np.where(np.isfinite(yo), yo, 0.0) + 2.0 * np.log(st_p * c_g)[:, None])
+    out = np.exp(logs)
+    out[dark] = 0.0
+    return out, beyond
+
+
+@pytest.mark.parametrize("eta, g, view", [(1.37, 0.62, 0.0), (1.3, 0.0, None), (1.55, 0.9, 60.0), (1.0, 0.3, 30.0)])
+def test_multiple_equals_its_node_by_node_evaluation(eta, g, view):
+    # the compiled evaluation (weights and bins in one product, the points and the g nodes in one pass) against
+    # the same model evaluated node by node, inside the table and beyond it (the tail's asymptote)
+    sa = np.array([1e-4, 0.03, 0.5])
+    ssp = np.array([1.0, 0.8, 1.5])
+    r = np.concatenate([[0.0, 1e-7], np.geomspace(1e-4, 2000.0, 1500)])
+    got = exact.multiple(sa, ssp, eta, g, r, view)
+    want, beyond = _multiple_node_by_node(sa, ssp, eta, g, r, view)
+    assert beyond.any() and (~beyond).any()
+    np.testing.assert_array_equal(got == 0, want == 0)
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=0)
+
+
+def test_tail_closed_form_against_adaptive_quadrature():
+    # the inverse-Gaussian closed forms of the histories beyond n_max (mass I and density integral J), against
+    # scipy's adaptive quadrature in u = sqrt(N / n) (another route to the same integrals): 1e-9 is the
+    # quadrature's own tolerance; J where it is used (b >= 0.01 N, the density beyond the table)
+    from scipy.integrate import quad
+
+    for n_max in (2048, 40960):
+        N = n_max + 0.5
+        for a in (1.0, 1 - 1e-7, 0.9999, 0.999, 0.99):
+            lam = -math.log(a)
+            for b in (0.0, 1e-2, 1.0, 1e2, 1e4, N, 10 * N, 100 * N):
+                def f(u, p):
+                    return 2.0 * N ** (1.0 - p) * u ** (2 * p - 3) * math.exp(-lam * N / u**2 - b * u**2 / N) if u > 0 else 0.0
+
+                i_b, j_b = (float(v[0, 0]) for v in exact.tail_integral(n_max, a, [b]))
+                i_q = quad(f, 0.0, 1.0, args=(1.5,), epsabs=0.0, epsrel=1e-12, limit=400, points=[0.5, 0.9, 0.99])[0]
+                assert i_b == pytest.approx(i_q, rel=1e-9), (n_max, a, b)
+                if b >= 0.01 * N:
+                    j_q = quad(f, 0.0, 1.0, args=(2.5,), epsabs=0.0, epsrel=1e-12, limit=400, points=[0.5, 0.9, 0.99])[0]
+                    assert j_b == pytest.approx(j_q, rel=1e-9), (n_max, a, b)
+
+
+@pytest.mark.parametrize("gi", [0, 2, 5])
+def test_tail_quadrature_against_its_closed_form(gi):
+    # the fixed nodes the tables' tail is summed on against the closed form, lambda N = 0-40 (beyond, the tail
+    # is below e^-40 of its mass at a = 1): its mass within 1e-6, each radial bin's within 1e-4 where the bin
+    # holds more than 1e-12 of the tail (and its edges are not so small that the closed form's difference
+    # cancels: b >= 0.01 N); the trapezoid used before was 0.6% off in the mass at lambda N = 2, 25% at 19
+    tab = exact.table()
+    N = float(tab.n_max[gi]) + 0.5
+    for ei in (0, 3, 7):
+        P = tab._tail_matrix(gi, ei)
+        b = tab.x_edges**2 / tab.tail_kappa[gi, ei]
+        for lam_n in np.concatenate([[0.0], np.geomspace(1e-6, 40.0, 12)]):
+            a = math.exp(-lam_n / N)
+            w = exact.tail_weights(int(tab.n_max[gi]), a)
+            i_edge = exact.tail_integral(int(tab.n_max[gi]), a, b[:-1])[0][0]
+            ref = i_edge - np.append(i_edge[1:], 0.0)
+            assert w.sum() == pytest.approx(i_edge[0], rel=1e-6), lam_n
+            ok = (b[1:] >= 0.01 * N) & (ref > 1e-12 * i_edge[0])
+            np.testing.assert_allclose((w @ P)[ok], ref[ok], rtol=1e-4, err_msg=f"lambda N {lam_n:g}")
+
+
+def test_tabulated_single_flux_is_the_quadrature():
+    # a half-space's R_1 from its table in sigma_t r against the depth quadrature at every radius: 1e-4 where
+    # the profile is above 1e-12 of its peak (the table's log-linear interpolation reaches 3e-5 there)
+    rng = np.random.default_rng(1)
+    for _ in range(6):
+        eta, g = float(rng.uniform(1.0, 2.0)), float(rng.uniform(0.0, 0.95))
+        ssp = 10 ** rng.uniform(-2, 1.5)
+        sa = ssp * 10 ** rng.uniform(-6, 1)
+        r = np.concatenate([[0.0, 1e-12], np.geomspace(1e-7, 300.0, 1500) / ssp])
+        got = exact.single_flux(sa, ssp, eta, g, r)
+        want = exact._single_flux_quadrature(sa, ssp, eta, g, r, math.inf)
+        seen = want > 1e-12 * want.max()
+        np.testing.assert_allclose(got[seen], want[seen], rtol=1e-4, err_msg=f"eta {eta:.3f} g {g:.3f}")
