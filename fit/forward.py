@@ -315,7 +315,7 @@ class ForwardModel:
             if len(chans) < 3 and used == "exact (tables)":
                 from layerlux.profiles.model import _exact_layer, _tables_radiance
 
-                _, layer, eta = _exact_layer(stack, "exact", 0.02)
+                _, layer, eta, _ = _exact_layer(stack, "exact", 0.02)
                 Q = _tables_radiance(layer, eta, self.r_mm, self.view_angle_deg, self.aperture_deg, chans)
             else:
                 chans = (0, 1, 2)

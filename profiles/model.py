@@ -425,11 +425,12 @@ def models_used(stack: LayerStack, model: str = "auto", *, tolerance: float = DE
 
     ``tolerance`` (under "auto"): a half-space inside the tables' range is
     served by diffusion, ``"diffusion (measured error N% <= tolerance)"``,
-    when diffusion's measured error for it (:mod:`layerlux.profiles.diffusion_error`:
-    the worst radius band's median error of Q, interpolated on a map) is
-    within ``tolerance`` in every channel.  The map's smallest entry is about
-    44% (near the beam, at any albedo), so below that tolerance the choice is
-    always exact.  Stacks of several layers have no map and keep the Monte Carlo.
+    in each channel where diffusion's measured error for it
+    (:mod:`layerlux.profiles.diffusion_error`: the worst radius band's median
+    error of Q, interpolated on a map) is within ``tolerance``; the others by
+    the tables.  The map's smallest entry is about 44% (near the beam, at any
+    albedo), so below that tolerance the choice is always exact.  Stacks of
+    several layers have no map and keep the Monte Carlo.
     """
     _check_model(model, tolerance)
     return _served_by(effective_layers(as_stack(stack)), model, tolerance)
@@ -447,8 +448,8 @@ def _served_by(eff, model: str, tolerance: float = DEFAULT_TOLERANCE) -> list[li
 
                 if tolerance >= diffusion_error.smallest_error():
                     err = diffusion_error.half_space_error(eta_top, layer.sigma_s_prime / layer.sigma_t_prime, layer.g)
-                    if np.all(err <= tolerance):
-                        return [[f"diffusion (measured error {100 * err.max():.0f}% <= tolerance)"] * 3]
+                    return [[f"diffusion (measured error {100 * e:.0f}% <= tolerance)" if e <= tolerance
+                             else "exact (tables)" for e in err]]  # fmt: skip
             return [["exact (tables)"] * 3]
     why = _mc_refusal(eff, model)
     name = "exact (Monte Carlo)" if why is None else f"diffusion ({why})"
@@ -475,22 +476,36 @@ def _mc_refusal(eff, model: str) -> str | None:
     return None
 
 
-def _exact_layer(stack: LayerStack, model: str, tolerance: float):
-    """How the exact model serves the stack: ("tables", layer, eta), ("mc", effective stack), or None (diffusion).
+def _exact_layer(stack: LayerStack, model: str, tolerance: float, per_channel: bool = True):
+    """How the exact model serves the stack: ("tables", layer, eta, channels), ("mc", effective stack), or None
+    (diffusion).
 
-    None is warned when "exact" was asked for.  ``model`` and ``tolerance`` are checked by the public callers.
+    ``channels``: those the tables serve (a tuple, never empty); under "auto" a half-space's others are within
+    ``tolerance`` for diffusion (:func:`models_used`).  ``per_channel`` False: the tables serve all three once
+    any channel needs them (the renderer and the fit, which take one model for a material).  None is warned
+    when "exact" was asked for.  ``model`` and ``tolerance`` are checked by the public callers.
     """
     eff = effective_layers(as_stack(stack))
-    used = _served_by(eff, model, tolerance)[0][0]
-    if used == "exact (tables)":
+    used = _served_by(eff, model, tolerance)[0]
+    tables = tuple(c for c in range(3) if used[c] == "exact (tables)")
+    if tables:
         layer, eta_top, _ = eff[0]
-        return "tables", layer, eta_top
-    if used == "exact (Monte Carlo)":
+        return "tables", layer, eta_top, (tables if per_channel else (0, 1, 2))
+    if used[0] == "exact (Monte Carlo)":
         return "mc", _effective_stack(eff, as_stack(stack).name)
     if model == "exact":
-        warnings.warn(f"{as_stack(stack).label}: model='exact' falls back to {used}", ProfileValidityWarning,
+        warnings.warn(f"{as_stack(stack).label}: model='exact' falls back to {used[0]}", ProfileValidityWarning,
                       stacklevel=3)  # fmt: skip
     return None
+
+
+def _mixed(chans: tuple, exact_rows: np.ndarray, diffusion) -> np.ndarray:
+    """The tables' rows for ``chans`` (len(chans), ...) and the others' from ``diffusion()`` (3, ...), (3, ...)."""
+    if len(chans) == 3:
+        return exact_rows
+    out = np.array(diffusion(), dtype=float)
+    out[list(chans)] = exact_rows
+    return out
 
 
 def _top_single(stack: LayerStack, fn) -> np.ndarray:
@@ -498,10 +513,6 @@ def _top_single(stack: LayerStack, fn) -> np.ndarray:
     top = stack.layers[0]
     return np.stack([fn(float(top.sigma_a[c]), float(top.sigma_s_prime[c]), top.eta, top.g, top.thickness)
                      for c in range(3)])  # fmt: skip
-
-
-def _per_channel(layer: Layer, fn) -> np.ndarray:
-    return np.stack([fn(float(layer.sigma_a[c]), float(layer.sigma_s_prime[c])) for c in range(3)])
 
 
 def reflectance(stack: LayerStack, r_mm, *, model: str = "auto", tolerance: float = DEFAULT_TOLERANCE,
@@ -529,12 +540,17 @@ def reflectance(stack: LayerStack, r_mm, *, model: str = "auto", tolerance: floa
 
         single = _top_single(ex[1], lambda sa, ssp, eta, g, d: _exact.single_flux(sa, ssp, eta, g, r, d))
         return layered_mc.profiles(ex[1], r, what="R") + single
+    def diffusion():
+        r_grid, R, _ = grid_profiles(stack, r, method=method, layer_model=layer_model)
+        return _resample(r_grid, R, r)
+
     if ex is not None:
-        _, layer, eta = ex
-        R = _exact.multiple(layer.sigma_a, layer.sigma_s_prime, eta, layer.g, r, None)
-        return R + _per_channel(layer, lambda sa, ssp: _exact.single_flux(sa, ssp, eta, layer.g, r))
-    r_grid, R, _ = grid_profiles(stack, r, method=method, layer_model=layer_model)
-    return _resample(r_grid, R, r)
+        _, layer, eta, ch = ex
+        sa, ssp = layer.sigma_a[list(ch)], layer.sigma_s_prime[list(ch)]
+        R = _exact.multiple(sa, ssp, eta, layer.g, r, None)
+        R = R + np.stack([_exact.single_flux(float(a), float(b), eta, layer.g, r) for a, b in zip(sa, ssp)])
+        return _mixed(ch, R, diffusion)
+    return diffusion()
 
 
 def transmittance(stack: LayerStack, r_mm, *, model: str = "auto", tolerance: float = DEFAULT_TOLERANCE,
@@ -593,10 +609,14 @@ def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float 
     view_deg, cone_deg = _check_view(view_deg, cone_deg)
     r = _as_radii(r_mm)
     ex = _exact_layer(stack, model, tolerance)
-    if ex is None:
+
+    def diffusion():
         from .diffusion_radiance import radiance as diffusion_radiance
 
         return diffusion_radiance(as_stack(stack), r, view_angle_deg=view_deg)
+
+    if ex is None:
+        return diffusion()
     if ex[0] == "mc":
         from . import layered_mc
 
@@ -604,8 +624,8 @@ def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float 
         n = layered_mc.DEFAULT_PACKETS if packets is None else int(packets)
         return layered_mc.profiles(ex[1], r, what="Q", view_deg=view_deg, cone_deg=cone_deg, n_photons=n,
                                    seed=int(seed)) + single  # fmt: skip
-    _, layer, eta = ex
-    return _tables_radiance(layer, eta, r, view_deg, cone_deg)
+    _, layer, eta, ch = ex
+    return _mixed(ch, _tables_radiance(layer, eta, r, view_deg, cone_deg, ch), diffusion)
 
 
 def _tables_radiance(layer: Layer, eta: float, r: np.ndarray, view_deg: float, cone_deg: float,
@@ -635,9 +655,9 @@ def radiance_peak(stack: LayerStack, *, view_deg: float = 0.0, cone_deg: float =
         return np.zeros(3)
     if ex[0] == "mc":
         return _top_single(ex[1], lambda sa, ssp, eta, g, d: _exact.peak(sa, ssp, eta, g, 0.0, d))
-    _, layer, eta = ex
+    _, layer, eta, ch = ex
     return np.array([_exact.peak(float(layer.sigma_a[c]), float(layer.sigma_s_prime[c]), eta, layer.g, 0.0)
-                     for c in range(3)])  # fmt: skip
+                     if c in ch else 0.0 for c in range(3)])  # fmt: skip
 
 
 def _totals(stack: LayerStack, layer_model: str) -> LayerTransforms:
@@ -660,8 +680,9 @@ def total_reflectance(stack: LayerStack, *, model: str = "auto", tolerance: floa
         single = _top_single(ex[1], _exact.single_total)
         return np.clip(layered_mc.totals(ex[1])[0] + single, 0.0, 1.0)
     if ex is not None:
-        _, layer, eta = ex
-        return np.clip(sum(_exact.totals(layer.sigma_a, layer.sigma_s_prime, eta, layer.g)), 0.0, 1.0)
+        _, layer, eta, ch = ex
+        tot = sum(_exact.totals(layer.sigma_a[list(ch)], layer.sigma_s_prime[list(ch)], eta, layer.g))
+        return np.clip(_mixed(ch, tot, lambda: _totals(stack, layer_model).R_down[:, 0]), 0.0, 1.0)
     return np.clip(_totals(stack, layer_model).R_down[:, 0], 0.0, 1.0)
 
 

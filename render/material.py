@@ -153,9 +153,9 @@ def material_terms(stack, basis, *, model: str = "auto", r_mm=None) -> MaterialT
     r = _grid(basis, r_mm)
     eta_top = float(stack.layers[0].eta)
     if model != "diffusion":
-        ex = _model._exact_layer(stack, model, _model.DEFAULT_TOLERANCE)
+        ex = _model._exact_layer(stack, model, _model.DEFAULT_TOLERANCE, per_channel=False)
         if ex is not None and ex[0] == "tables":
-            _, layer, eta = ex
+            _, layer, eta, _ = ex
             R = _exact.multiple(layer.sigma_a, layer.sigma_s_prime, eta, layer.g, r, None)
             K, mu_in = _exit_table_halfspace(layer, eta)
             a, g, depth, st = _single_params(layer, math.inf)

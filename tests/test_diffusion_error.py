@@ -7,7 +7,8 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from layerlux.profiles import Layer, LayerStack, diffusion_error, models_used, radiance, reflectance
+from layerlux.profiles import (Layer, LayerStack, diffusion_error, models_used, radiance, radiance_peak, reflectance,
+                               total_reflectance)
 
 
 def _half_space(ap: float, eta: float, g: float = 0.0) -> LayerStack:
@@ -50,9 +51,21 @@ def test_tolerance_changes_the_choice_where_the_map_allows_it():
     np.testing.assert_array_equal(radiance(st, r, tolerance=e + 0.01), radiance(st, r, model="diffusion"))
     # "exact" asked by name is exact whatever the tolerance
     assert models_used(st, "exact", tolerance=0.99) == [["exact (tables)"] * 3]
-    # every channel must be within it: a low-albedo channel (map > 100%) keeps the stack exact
+    # per channel: a low-albedo channel (map > 100%) keeps the tables while the others take diffusion, and
+    # every output's rows come from the model that served them
     mixed = LayerStack((Layer([0.01, 0.01, 1.0], [0.99, 0.99, 0.5], 1.4, math.inf),))
-    assert models_used(mixed, tolerance=e + 0.01) == [["exact (tables)"] * 3]
+    used = models_used(mixed, tolerance=e + 0.01)[0]
+    assert [u.startswith("diffusion (measured error") for u in used] == [True, True, False]
+    assert used[2] == "exact (tables)"
+    for fn, kw in ((reflectance, {}), (radiance, {}), (radiance, {"view_deg": 30.0})):
+        got = fn(mixed, r, tolerance=e + 0.01, **kw)
+        np.testing.assert_array_equal(got[:2], fn(mixed, r, model="diffusion", **kw)[:2])
+        np.testing.assert_allclose(got[2], fn(mixed, r, model="exact", **kw)[2], rtol=1e-12)  # one channel's product
+    tot = total_reflectance(mixed, tolerance=e + 0.01)
+    np.testing.assert_array_equal(tot[:2], total_reflectance(mixed, model="diffusion")[:2])
+    assert tot[2] == pytest.approx(total_reflectance(mixed, model="exact")[2], rel=1e-12)
+    peak = radiance_peak(mixed, tolerance=e + 0.01)
+    assert peak[0] == peak[1] == 0.0 and peak[2] == radiance_peak(mixed, model="exact")[2] > 0
 
 
 def test_layered_stacks_keep_the_monte_carlo_at_any_tolerance():

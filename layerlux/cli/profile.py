@@ -39,7 +39,7 @@ def register(sub) -> None:
                    "multipole, thin layer), or auto (exact where it exists; default)")  # fmt: skip
     p.add_argument("--tolerance", type=float, default=0.02, metavar="REL",
                    help="relative error a model may have for --model auto (default 0.02): a half-space is drawn by "
-                   "diffusion where its measured error is within it (>= 44%% near the beam at any albedo, so "
+                   "diffusion in each channel where its measured error is within it (>= 44%% near the beam at any albedo, so "
                    "below that auto stays exact)")  # fmt: skip
     p.add_argument("--view-deg", type=float, metavar="DEG",
                    help="also write and plot Q(r) = pi L / P towards a camera at this angle from the normal")  # fmt: skip
