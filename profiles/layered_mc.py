@@ -55,6 +55,11 @@ What is tallied and what is closed form:
   on the normal) is the closed form of :mod:`layerlux.profiles.exact`
   restricted to depths inside the top layer; those histories are left out of
   the tallies;
+* single scattering in a deeper layer that goes straight down and straight
+  out (a line in r per exit direction) is the closed form of
+  :mod:`layerlux.profiles.layered_single` for a camera on the normal (at
+  r = 0) and an oblique one; their windows leave it out (:func:`camera_window`),
+  while the flux and a cone's average keep it tallied;
 * every other scattered exit is binned in log r (:data:`PER_DECADE` bins a
   decade) with the moments mu_o^0 .. mu_o^3 of its exit cosine in air; the
   profile follows from the bins as for the tables (each bin's annulus mean
@@ -217,14 +222,14 @@ def _effective(idx: np.ndarray, w: np.ndarray, B: int) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _reweigh_kernel(side, simple, bin_index, r_mm, rho, n, length, w0, mu, sigma_s0, sigma_t0, sigma_s, sigma_t,
-                    lam, dln, n_bins, n_photons, win_lo, win_hi, win_nmin, top, s2_top, bot, s2_bot):  # fmt: skip
+def _reweigh_kernel(side, simple, direct, bin_index, r_mm, rho, n, length, w0, mu, sigma_s0, sigma_t0, sigma_s,
+                    sigma_t, lam, dln, n_bins, n_photons, win_lo, win_hi, win_nmin, top, s2_top, bot, s2_bot):  # fmt: skip
     """One pass over the exits: the weight ratio at (sigma_s, sigma_t, lam), where each exit lands, the tallies.
 
     Fills ``top`` (B, M + K) with the mass per moment of mu (M = N_MOMENTS) and,
     in its last K columns, the mass leaving with an exit cosine in each window
     [win_lo[k], win_hi[k]] (a camera's directions) after at least win_nmin[k]
-    scatterings in all, ``s2_top`` with the sum
+    scatterings in all (win_nmin[k] = NO_DIRECT: all but the ``direct`` singles), ``s2_top`` with the sum
     of squared weights per bin, ``bot`` / ``s2_bot`` the same at the bottom face
     (all per incident photon); returns (sum w, sum w^2, sum w0, sum w0^2) over the
     tallied exits (the effective sample size's).  The same arithmetic as
@@ -290,7 +295,7 @@ def _reweigh_kernel(side, simple, bin_index, r_mm, rho, n, length, w0, mu, sigma
             for i in range(L):
                 events += n[e, i]
             for k in range(K):
-                if win_lo[k] <= mu[e] <= win_hi[k] and events >= win_nmin[k]:
+                if win_lo[k] <= mu[e] <= win_hi[k] and events >= win_nmin[k] and not (win_nmin[k] == 0 and direct[e]):
                     top[j, M + k] += a
                     if b != 0.0:
                         top[j + 1, M + k] += b
@@ -354,6 +359,10 @@ class Histories:
     count_bot0: np.ndarray | None = None
     #: per camera window (mu_lo, mu_hi, n_min): which bins hold exits inside it at the simulated coefficients
     window_bins0: dict = field(default_factory=dict)
+    #: (E,) the direct singles: one event, in any layer, then straight out of the top face with no reflection on
+    #: the way in or out (:func:`_direct_singles`); an oblique camera's window leaves them to the closed form of
+    #: :mod:`layerlux.profiles.layered_single`
+    direct: np.ndarray | None = None
 
     def window_presence(self, window) -> np.ndarray:
         """(B,) bool: the bins in which the run itself has at least :data:`MIN_BIN_COUNT` effective exits inside
@@ -363,8 +372,19 @@ class Histories:
             sel = (self.side == 0) & ~self.simple & (self.mu >= key[0]) & (self.mu <= key[1])
             if key[2] > 1:
                 sel &= self.n.sum(axis=1) >= key[2]
+            if key[2] == NO_DIRECT:
+                sel &= ~self.direct_flags()
             self.window_bins0[key] = _effective(self.bin_index[sel], self.w0[sel], self.r_edges_mm.size - 1) >= MIN_BIN_COUNT
         return self.window_bins0[key]
+
+    def direct_flags(self, needed: bool = True) -> np.ndarray:
+        """(E,) bool: :attr:`direct`; histories made without it (not by :func:`simulate_histories`) have none to
+        leave out, which is an error where a window needs them (``needed``) and all False otherwise."""
+        if self.direct is None:
+            if needed:
+                raise ValueError("these histories carry no direct-single flags: make them with simulate_histories")
+            return np.zeros(self.side.size, np.bool_)
+        return self.direct
 
     def scale_of(self, thickness: np.ndarray) -> np.ndarray:
         """Per layer, the factor lambda = d / d0 that maps these histories onto thicknesses d (1 for a half-space)."""
@@ -421,7 +441,8 @@ class Histories:
         scaled by ``scale``: :meth:`ratio`, :meth:`placement`, :meth:`tallies` and :meth:`relative_ess` in one
         compiled pass (what a fit evaluation costs).  ``windows``: (mu_lo, mu_hi) ranges of the exit cosine in air
         whose masses are tallied as extra columns of ``top`` after the N_MOMENTS moments, or (mu_lo, mu_hi, n_min):
-        only exits after at least n_min scatterings in all (:func:`camera_window`)."""
+        only exits after at least n_min scatterings in all, every scattered exit but the direct singles for n_min
+        :data:`NO_DIRECT` (:func:`camera_window`)."""
         B = self.r_edges_mm.size - 1
         win = np.array([tuple(w) + (1,) * (3 - len(w)) for w in windows], float).reshape(-1, 3)
         lam = np.ones(self.sigma_s0.size) if scale is None else np.asarray(scale, float)
@@ -430,7 +451,9 @@ class Histories:
         s2t = np.zeros(B)
         bot = np.zeros(B)
         s2b = np.zeros(B)
-        sw, sw2, s0, s02 = _reweigh_kernel(self.side, self.simple, self.bin_index, self.r_mm, self.rho_mm, self.n,
+        direct = self.direct_flags(needed=bool((win[:, 2] == NO_DIRECT).any()))
+        sw, sw2, s0, s02 = _reweigh_kernel(self.side, self.simple, direct, self.bin_index, self.r_mm,
+                                           self.rho_mm, self.n,
                                            self.length_mm, self.w0, self.mu, self.sigma_s0, self.sigma_t0,
                                            np.asarray(sigma_s, float), np.asarray(sigma_t, float), lam, dln, B,
                                            float(self.n_photons), np.ascontiguousarray(win[:, 0]),
@@ -513,7 +536,7 @@ def _compile() -> None:
             np.zeros(E), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros((E, 1, 2)), np.zeros(E, np.bool_),
             0)  # fmt: skip
     o = np.ones(1)
-    _reweigh_kernel(np.zeros(E, np.int8), np.zeros(E, np.bool_), np.zeros(E, np.int64), np.ones(E),
+    _reweigh_kernel(np.zeros(E, np.int8), np.zeros(E, np.bool_), np.zeros(E, np.bool_), np.zeros(E, np.int64), np.ones(E),
                     np.zeros((E, 1, 2)), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros(E),
                     np.ones(E), o, o, o, o, o, 0.1, 3, 1.0, np.zeros(1), o, np.ones(1, np.int64),
                     np.zeros((3, N_MOMENTS + 1)),
@@ -590,10 +613,33 @@ def simulate_histories(stack: LayerStack, channel: int, n_photons: int = DEFAULT
     mom = np.stack([mu**j for j in range(N_MOMENTS)], axis=1)
     h = Histories(_structure(stack), ss, st, _thicknesses(stack), N, w_launch, side[keep], r, mu, w[keep], n[keep],
                   ln[keep], rho[keep], simple[keep], edges, idx, mom, time.perf_counter() - t0, int(seed))  # fmt: skip
+    object.__setattr__(h, "direct", _direct_singles(stack, h))
     _, _, n_top0, n_bot0, _ = h.reweighed(ss, st)
     object.__setattr__(h, "count_top0", n_top0)
     object.__setattr__(h, "count_bot0", n_bot0)
     return h
+
+
+def _direct_singles(stack: LayerStack, h: "Histories") -> np.ndarray:
+    """(E,) the exits scattered once, in any layer j, that went straight down and straight out through the top:
+    their path in every layer k above j is d_k (1 + 1/mu_k) (mu_k the exit direction's cosine there, by Snell's
+    law from the cosine in air) and none below it; a reflection on the way adds path.  The recorder's own flag
+    covers the top layer's (``simple``)."""
+    d = _thicknesses(stack)
+    etas = np.array([layer.eta for layer in stack.layers], float)
+    one = (h.side == 0) & (h.n.sum(axis=1) == 1)
+    j = np.argmax(h.n, axis=1)  # the layer of the one event
+    out = one.copy()
+    sin2 = 1.0 - h.mu**2
+    for k in range(len(stack.layers)):
+        above = one & (j > k)
+        mu_k = np.sqrt(np.clip(1.0 - sin2 / etas[k] ** 2, 0.0, 1.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            want = d[k] * (1.0 + 1.0 / mu_k) if math.isfinite(d[k]) else np.inf
+            ok = np.abs(h.length_mm[:, k] - want) <= 1e-9 * want
+        out &= np.where(above, ok, True)
+        out &= np.where(one & (j < k), h.length_mm[:, k] == 0.0, True)
+    return out | h.simple
 
 
 class FewEffective(RuntimeError):
@@ -935,10 +981,15 @@ VIEW_WINDOW_DEG = 12.0
 NORMAL_WINDOW_DEG = 20.0
 
 
+#: camera_window's n_min for "every scattered exit but the direct singles"
+NO_DIRECT = 0
+
+
 def camera_window(view_deg: float, cone_deg: float = 0.0) -> tuple[float, float, int]:
     """The exit cosines (in air) tallied for a camera: the cone [0, cone_deg], view_deg +- VIEW_WINDOW_DEG, or for
-    the camera on the normal the cone [0, NORMAL_WINDOW_DEG]; and the least number of scatterings an exit tallied
-    has had (2 for the camera on the normal, else 1).
+    the camera on the normal the cone [0, NORMAL_WINDOW_DEG]; and which scattered exits it holds: n_min 2 (multiple
+    scattering only) for the camera on the normal, 1 (all) for a cone, :data:`NO_DIRECT` (all but the direct
+    singles of every layer, :mod:`layerlux.profiles.layered_single`) for an oblique camera.
 
     The radiance towards the camera is the exits' mass in that window (no
     angular model): rebuilding it from the four moments' least-squares cubic
@@ -958,7 +1009,10 @@ def camera_window(view_deg: float, cone_deg: float = 0.0) -> tuple[float, float,
         return math.cos(math.radians(NORMAL_WINDOW_DEG)), 1.0, 2
     lo = math.radians(min(view_deg + VIEW_WINDOW_DEG, 89.9))
     hi = math.radians(max(view_deg - VIEW_WINDOW_DEG, 0.0))
-    return math.cos(lo), math.cos(hi), 1
+    # the direct singles of every layer are a line in r per exit direction, which a window +- 12 degrees wide
+    # smears over (view 30, a half-space split into a 1 mm coat over itself: up to 20% off where the base's
+    # singles begin); they are closed form (layered_single), the window keeps the rest
+    return math.cos(lo), math.cos(hi), NO_DIRECT
 
 
 def totals(stack: LayerStack, *, n_photons: int = DEFAULT_PACKETS, seed: int = 0, progress=None):

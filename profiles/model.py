@@ -621,6 +621,10 @@ def radiance(stack: LayerStack, r_mm, *, view_deg: float = 0.0, cone_deg: float 
         from . import layered_mc
 
         single = _top_single(ex[1], lambda sa, ssp, eta, g, d: _exact.single(sa, ssp, eta, g, r, view_deg, cone_deg, d))
+        if cone_deg == 0:
+            from . import layered_single
+
+            single = single + layered_single.radiance(ex[1], r, view_deg)  # the deeper layers' direct singles
         n = layered_mc.DEFAULT_PACKETS if packets is None else int(packets)
         return layered_mc.profiles(ex[1], r, what="Q", view_deg=view_deg, cone_deg=cone_deg, n_photons=n,
                                    seed=int(seed)) + single  # fmt: skip
@@ -654,7 +658,10 @@ def radiance_peak(stack: LayerStack, *, view_deg: float = 0.0, cone_deg: float =
     if ex is None or view_deg > 0 or cone_deg > 0:
         return np.zeros(3)
     if ex[0] == "mc":
-        return _top_single(ex[1], lambda sa, ssp, eta, g, d: _exact.peak(sa, ssp, eta, g, 0.0, d))
+        from . import layered_single
+
+        # the top layer's and (at r = 0 as well) the deeper layers' direct singles
+        return _top_single(ex[1], lambda sa, ssp, eta, g, d: _exact.peak(sa, ssp, eta, g, 0.0, d)) + layered_single.peak(ex[1])
     _, layer, eta, ch = ex
     return np.array([_exact.peak(float(layer.sigma_a[c]), float(layer.sigma_s_prime[c]), eta, layer.g, 0.0)
                      if c in ch else 0.0 for c in range(3)])  # fmt: skip

@@ -92,9 +92,10 @@ def test_two_identical_layers_are_the_tabulated_half_space():
         assert np.median(np.abs(q_mc / q_tab - 1)) < 0.03
         assert np.max(np.abs(q_mc / q_tab - 1)) < 0.12
     assert total_reflectance(split)[0] == pytest.approx(total_reflectance(whole)[0], rel=0.01)
-    # the closed form keeps the top layer's share of the peak, 1 - exp(-2 sigma_t d); the rest is tallied
-    share = -math.expm1(-2.0 * (0.05 + 1.0 / 0.5) * 0.7)
-    assert radiance_peak(split)[0] == pytest.approx(share * radiance_peak(whole)[0], rel=1e-9)
+    # the peak at r = 0: the top layer's share, 1 - exp(-2 sigma_t d), and the base's (layered_single) in closed
+    # form; they sum to the half-space's (the camera on the normal tallies multiple scattering only, so before
+    # the base's share was missing)
+    assert radiance_peak(split)[0] == pytest.approx(radiance_peak(whole)[0], rel=1e-12)
 
 
 def test_profile_integrates_to_the_total_and_finite_slabs_transmit():
@@ -252,5 +253,5 @@ def test_normal_camera_sees_no_single_scattering_of_deeper_layers():
     layered_mc.CACHE.clear()
     ratio = radiance(split, r, model="exact", seed=3)[0] / radiance(LayerStack((base,)), r, model="exact")[0]
     assert abs(np.mean(ratio) - 1.0) < 0.10, ratio
-    assert layered_mc.camera_window(0.0)[2] == 2 and layered_mc.camera_window(30.0)[2] == 1
+    assert layered_mc.camera_window(0.0)[2] == 2 and layered_mc.camera_window(30.0)[2] == layered_mc.NO_DIRECT
     assert layered_mc.camera_window(0.0, cone_deg=10.0)[2] == 1  # a cone is an angle bin: it holds singles
