@@ -649,37 +649,38 @@ def multiple(sigma_a, sigma_s_prime, eta: float, g: float, r_mm: np.ndarray, vie
     # below a tenth of the table's lowest radius (3e-4 transport mean free paths) the profile is held: the
     # low-order scattering's r^-1 rise towards the entry point has no finite value at r = 0
     ln_floor = math.log(0.1 * float(tab.x_edges[1]))
+    t0, h = float(t[0]), float(t[1] - t[0])
     over = np.empty((0, 0, 0))
-    if r.size and float(ln_r.max()) + float((ln_st[None, :] + ln_c).max()) > t[-1]:
+    if r.size and float(ln_r.max()) + float((ln_st[None, :] + ln_c).max()) > t[-1] - h:
         over = np.full((G, C, r.size), -np.inf)
         for k in range(G):
             lx = np.maximum(ln_r[None, :] + (ln_st + ln_c[k])[:, None], ln_floor)
-            if (lx > t[-1]).any():
-                _tail_beyond(tab, int(gidx[k]), eidx, ew, ap, q, lx, t[-1], over[k])
-    logs, dark = _profile_sum(float(t[0]), float(t[1] - t[0]), ys, slopes, ln_c, ln_st, ln_r, ln_floor,
-                              np.asarray(gw, float), ln_scale, over)  # fmt: skip
+            beyond = (lx - t0) * (1.0 / h) > t.size - 1  # the kernel's own test, in the same arithmetic
+            if beyond.any():
+                _tail_beyond(tab, int(gidx[k]), eidx, ew, ap, q, lx, beyond, over[k])
+    logs, dark = _profile_sum(t0, h, ys, slopes, ln_c, ln_st, ln_r, ln_floor, np.asarray(gw, float), ln_scale,
+                              over)  # fmt: skip
     out = np.exp(logs, out=logs)
     out[dark] = 0.0
     return out[0] if scalar else out
 
 
-def _tail_beyond(tab: HalfspaceTable, gi: int, eidx, ew, ap, q, lx: np.ndarray, t_end: float, yo: np.ndarray):
-    """Beyond the table (ln x > t_end) only the diffusion asymptote is left: written into yo (C, n) in place.
+def _tail_beyond(tab: HalfspaceTable, gi: int, eidx, ew, ap, q, lx: np.ndarray, beyond: np.ndarray, yo: np.ndarray):
+    """Beyond the table (``beyond``, (C, n)) only the diffusion asymptote is left: written into yo (C, n) in place.
 
     Evaluated at every such radius (the closed form of :meth:`HalfspaceTable.tail_density` is vectorised; an
     interpolation grid of 64 radii, used before, was 1-13% off where the asymptote turns from Gaussian to
     exponential in x), the index nodes combined in log as inside the table.
     """
     a_g, _ = _reduced_albedo_to_node(ap, float(tab.g[gi]))
-    for c in np.nonzero((lx > t_end).any(axis=1))[0]:
-        beyond = lx[c] > t_end
-        x = np.exp(lx[c, beyond])
+    for c in np.nonzero(beyond.any(axis=1))[0]:
+        x = np.exp(lx[c, beyond[c]])
         lt = 0.0
         for ei, we in zip(eidx, ew):
             dens = tab.tail_density(gi, ei, float(a_g[c]), x) * float(tab.tail_ang[gi, ei] @ q)
             with np.errstate(divide="ignore", invalid="ignore"):
                 lt = lt + we * np.log(np.maximum(dens, 0.0))
-        yo[c, beyond] = np.where(np.isfinite(lt), lt, -np.inf)
+        yo[c, beyond[c]] = np.where(np.isfinite(lt), lt, -np.inf)
 
 
 def _node_profile(m, area, dln, t, ew):

@@ -358,3 +358,19 @@ def test_tabulated_single_flux_is_the_quadrature():
         want = exact._single_flux_quadrature(sa, ssp, eta, g, r, math.inf)
         seen = want > 1e-12 * want.max()
         np.testing.assert_allclose(got[seen], want[seen], rtol=1e-4, err_msg=f"eta {eta:.3f} g {g:.3f}")
+
+
+def test_no_dark_radius_at_the_tables_edge():
+    # radii within 1e-13 of the table's last reduced radius: the choice "beyond the table" (the tail's
+    # asymptote) is made by the same arithmetic as the compiled evaluation's, so no radius falls between the
+    # two (it read 0 for 30 of 492 such radii before)
+    tab = exact.table()
+    _, t = tab.bin_geometry()
+    sa, ssp = np.array([1e-4, 1e-3]), np.array([1.0, 2.0])
+    st = sa + ssp
+    for g, eta in ((0.0, 1.3), (0.62, 1.37), (0.3, 1.55)):
+        for gi in exact._stencil("g", g, exact.G_ORDER)[0]:
+            _, c_g = exact._reduced_albedo_to_node(ssp / st, float(tab.g[gi]))
+            for c in range(2):
+                r = np.exp(t[-1]) / (st[c] * c_g[c]) * (1.0 + np.linspace(-1e-13, 1e-13, 41))
+                assert (exact.multiple(sa, ssp, eta, g, r, 0.0)[c] > 0).all(), (g, eta, gi, c)
