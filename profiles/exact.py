@@ -167,9 +167,8 @@ class HalfspaceTable:
 
     @lru_cache(maxsize=1)
     def bin_geometry(self) -> tuple[np.ndarray, np.ndarray]:
-        """(areas (X,), ln x at the centres (X,)) of the log bins (the first and last, open, bins left out)."""
-        e = self.x_edges[1:-1]
-        return np.pi * (e[1:] ** 2 - e[:-1] ** 2), np.log(np.sqrt(e[:-1] * e[1:]))
+        """:func:`_bin_geometry` of the tables' radial bins (computed once)."""
+        return _bin_geometry(self.x_edges)
 
     # -- one node -------------------------------------------------------------------
     def count_weights(self, gi: int, a) -> np.ndarray:
@@ -267,11 +266,10 @@ class HalfspaceTable:
         if far.any():
             out[:, far] = tail_integral(int(self.n_max[gi]), a1, b[far])[1]
         if (~far).any():
+            # J on the quadrature nodes: the weights carry n^-3/2 dn, the density's integrand one more 1 / n
             n = N / _TAIL_U[0] ** 2
-            var = kap * n
             with np.errstate(under="ignore"):
-                out[:, ~far] = (tail_weights(int(self.n_max[gi]), a1) / (np.pi * var)) @ np.exp(-b[~far][None, :] * kap / var[:, None])
-            out[:, ~far] *= np.pi * kap
+                out[:, ~far] = (tail_weights(int(self.n_max[gi]), a1) / n) @ np.exp(-b[~far][None, :] / n[:, None])
         out *= self.tail_c[gi, ei] / (np.pi * kap)
         return out[0] if np.ndim(a) == 0 else out
 
@@ -323,7 +321,8 @@ def tail_integral(n_max: int, a, b) -> tuple[np.ndarray, np.ndarray]:
     A = sqrt(b / N), B = sqrt(lambda N) and G = e^(-lambda N - b / N), the integrals of the inverse Gaussian
     distribution (its CDF: Chhikara & Folks, The Inverse Gaussian Distribution, 1989, ch. 2) give
 
-        I = sqrt(pi / b) / 2 (F1 - F2),   F1 = e^(-2 sqrt(lambda b)) erfc(B - A),   F2 = e^(2 sqrt(lambda b)) erfc(A + B),
+        I = sqrt(pi / b) / 2 (F1 - F2),
+        F1 = e^(-2 sqrt(lambda b)) erfc(B - A),   F2 = e^(2 sqrt(lambda b)) erfc(A + B),
         J = sqrt(pi) / 2 [(F1 - F2) / (2 b^3/2) + sqrt(lambda) (F1 + F2) / b] - A G / b^3/2,
         I(0) = 2 e^(-lambda N) (N^-1/2 - sqrt(pi lambda) erfcx(B)),
 
@@ -467,11 +466,16 @@ def _bins_to_points(mass: np.ndarray, x_edges: np.ndarray, dln: float) -> tuple[
     value exact to second order.  Returns (ln x_centres, ln f), -inf where
     empty.
     """
-    e = x_edges[1:-1]
-    area = np.pi * (e[1:] ** 2 - e[:-1] ** 2)
+    area, t = _bin_geometry(x_edges)
     m = np.ascontiguousarray(mass[..., 1:-1], dtype=float)
-    t = np.log(np.sqrt(e[:-1] * e[1:]))
     return t, _point_values(m.reshape(-1, m.shape[-1]), area, float(dln)).reshape(m.shape)
+
+
+def _bin_geometry(x_edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(areas (X,), ln x at the centres (X,)) of log bins with edges [0, x_lo, ..., x_hi, inf] (the first and
+    last, open, bins left out)."""
+    e = x_edges[1:-1]
+    return np.pi * (e[1:] ** 2 - e[:-1] ** 2), np.log(np.sqrt(e[:-1] * e[1:]))
 
 
 def _point_values(m: np.ndarray, area: np.ndarray, dln: float) -> np.ndarray:
@@ -715,7 +719,9 @@ def _combine_index_nodes(yk, t, ew):
 def _row_cubics(y, coef, d):
     """Each interval's cubic Hermite coefficients (X - 1, 4) of a log profile y (X,) on a uniform grid, with
     slopes of central differences (one-sided next to an empty bin); an interval touching an empty bin gets -inf.
-    Returns the first finite bin (-1 if none).  Evaluated by :func:`_hermite_rows` and :func:`_profile_sum`: below the grid a power law of the given low-end slope from the first finite bin."""
+    Returns the first finite bin (-1 if none).  Evaluated by :func:`_hermite_rows` and :func:`_profile_sum`
+    (each inlines the cubic: a compiled call per point cost 3x): below the grid a power law of the given low-end
+    slope from the first finite bin."""
     X = y.size
     for j in range(X):
         fk = math.isfinite(y[j])
@@ -1058,8 +1064,8 @@ def totals(sigma_a, sigma_s_prime, eta: float, g: float):
     tab = table()
     ap = ssp / (sa + ssp)
     q = _angular_vector(None, tab.n_moments)
-    gidx, gw = _lagrange(tab.g, g, G_ORDER)
-    eidx, ew = _lagrange(tab.etas, eta, 3)
+    gidx, gw = _stencil("g", float(g), G_ORDER)
+    eidx, ew = _stencil("eta", float(eta), 3)
     tot = np.zeros(ap.shape)
     for gi, wg in zip(gidx, gw):
         a_g, _ = _reduced_albedo_to_node(ap, float(tab.g[gi]))

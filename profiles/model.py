@@ -661,7 +661,8 @@ def radiance_peak(stack: LayerStack, *, view_deg: float = 0.0, cone_deg: float =
         from . import layered_single
 
         # the top layer's and (at r = 0 as well) the deeper layers' direct singles
-        return _top_single(ex[1], lambda sa, ssp, eta, g, d: _exact.peak(sa, ssp, eta, g, 0.0, d)) + layered_single.peak(ex[1])
+        top = _top_single(ex[1], lambda sa, ssp, eta, g, d: _exact.peak(sa, ssp, eta, g, 0.0, d))
+        return top + layered_single.peak(ex[1])
     _, layer, eta, ch = ex
     return np.array([_exact.peak(float(layer.sigma_a[c]), float(layer.sigma_s_prime[c]), eta, layer.g, 0.0)
                      if c in ch else 0.0 for c in range(3)])  # fmt: skip

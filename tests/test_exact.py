@@ -314,13 +314,17 @@ def test_tail_closed_form_against_adaptive_quadrature():
             lam = -math.log(a)
             for b in (0.0, 1e-2, 1.0, 1e2, 1e4, N, 10 * N, 100 * N):
                 def f(u, p):
-                    return 2.0 * N ** (1.0 - p) * u ** (2 * p - 3) * math.exp(-lam * N / u**2 - b * u**2 / N) if u > 0 else 0.0
+                    # n = N / u^2: n^-p dn = 2 N^(1 - p) u^(2p - 3) du
+                    if u <= 0:
+                        return 0.0
+                    return 2.0 * N ** (1.0 - p) * u ** (2 * p - 3) * math.exp(-lam * N / u**2 - b * u**2 / N)
 
                 i_b, j_b = (float(v[0, 0]) for v in exact.tail_integral(n_max, a, [b]))
-                i_q = quad(f, 0.0, 1.0, args=(1.5,), epsabs=0.0, epsrel=1e-12, limit=400, points=[0.5, 0.9, 0.99])[0]
+                opts = dict(epsabs=0.0, epsrel=1e-12, limit=400, points=[0.5, 0.9, 0.99])
+                i_q = quad(f, 0.0, 1.0, args=(1.5,), **opts)[0]
                 assert i_b == pytest.approx(i_q, rel=1e-9), (n_max, a, b)
                 if b >= 0.01 * N:
-                    j_q = quad(f, 0.0, 1.0, args=(2.5,), epsabs=0.0, epsrel=1e-12, limit=400, points=[0.5, 0.9, 0.99])[0]
+                    j_q = quad(f, 0.0, 1.0, args=(2.5,), **opts)[0]
                     assert j_b == pytest.approx(j_q, rel=1e-9), (n_max, a, b)
 
 

@@ -27,8 +27,9 @@ def test_a_split_half_space_sums_to_its_closed_form(view):
         np.testing.assert_allclose(top + layered_single.radiance(stack, r, view), whole, rtol=1e-12)
     # on the normal all of it is the peak at r = 0
     stack = _split(layer, 0.3, 0.5)
-    top = np.array([exact.peak(float(a), float(b), 1.4, 0.5, 0.0, 0.3) for a, b in zip(layer.sigma_a, layer.sigma_s_prime)])
-    want = np.array([exact.peak(float(a), float(b), 1.4, 0.5, 0.0) for a, b in zip(layer.sigma_a, layer.sigma_s_prime)])
+    pairs = [(float(a), float(b)) for a, b in zip(layer.sigma_a, layer.sigma_s_prime)]
+    top = np.array([exact.peak(a, b, 1.4, 0.5, 0.0, 0.3) for a, b in pairs])
+    want = np.array([exact.peak(a, b, 1.4, 0.5, 0.0) for a, b in pairs])
     np.testing.assert_allclose(top + layered_single.peak(stack), want, rtol=1e-13)
     assert not layered_single.radiance(LayerStack((layer,)), r, view).any()
     assert not layered_single.radiance(stack, r, 0.0).any()
@@ -72,7 +73,8 @@ def test_an_oblique_camera_on_a_split_half_space_matches_the_tables_where_the_ba
     split = LayerStack((base.replace(thickness=1.0), base))
     r = np.geomspace(0.3, 0.6, 10)
     layered_mc.CACHE.clear()
-    ratio = radiance(split, r, view_deg=30.0, model="exact", seed=4)[0] / radiance(LayerStack((base,)), r, view_deg=30.0, model="exact")[0]
+    q_split = radiance(split, r, view_deg=30.0, model="exact", seed=4)[0]
+    ratio = q_split / radiance(LayerStack((base,)), r, view_deg=30.0, model="exact")[0]
     assert np.abs(ratio - 1.0).max() < 0.08, ratio
     # and on the normal the base's singles are in the peak
     peak = radiance_peak(split, model="exact")
