@@ -193,6 +193,7 @@ def views(lines, photons, seed):
         "| --- | --- | --- | " + " | ".join("---" for _ in VIEW_BINS) + " |",
     ]  # fmt: skip
     per_bin = {b: [] for b in VIEW_BINS}
+    normal = []  # (signed error, its reference's standard error) of the 0-10 degree bin in 1-mfp annuli
     for ap, eta, g in CASES:
         stack = _stack(ap, eta, g)
         t0 = time.time()
@@ -203,23 +204,56 @@ def views(lines, photons, seed):
             qmc, qe = math.pi * L[0, :, j], math.pi * Le[0, :, j]
             qx = _bin_average_view(stack, res.r_edges_mm, lo, hi)
             ok = _compared(res, qmc, qe)
-            rel = np.abs(qx[ok] / qmc[ok] - 1.0)
+            rel = qx[ok] / qmc[ok] - 1.0
             per_bin[(lo, hi)].extend(rel.tolist())
-            cells.append(f"{ok.sum()}, {100 * np.median(rel):.2f} %, {100 * np.max(rel):.2f} %" if ok.any() else "0, -, -")
+            cells.append(f"{ok.sum()}, {100 * np.median(np.abs(rel)):.2f} %, {100 * np.max(np.abs(rel)):.2f} %"
+                         if ok.any() else "0, -, -")  # fmt: skip
+            if lo == 0:
+                normal.extend(_merged_annuli(res, qmc, qe, qx, NORMAL_MERGE))
         lines.append(f"| {ap:g} | {eta:g} | {g:g} | " + " | ".join(cells) + " |")
         print(lines[-1], f"({time.time() - t0:.0f} s)", flush=True)
     lines.append("")
     allerr = []
     for (lo, hi), errs in per_bin.items():
         a = np.array(errs)
-        allerr.extend(errs)
+        allerr.extend(np.abs(a).tolist())
         if a.size:
-            lines.append(f"- {lo}-{hi} degrees: {a.size} bins, median {100 * np.median(a):.2f} %, 95th percentile "
-                         f"{100 * np.percentile(a, 95):.2f} %, worst {100 * np.max(a):.2f} %")  # fmt: skip
+            lines.append(f"- {lo}-{hi} degrees: {a.size} bins, median {100 * np.median(np.abs(a)):.2f} %, 95th "
+                         f"percentile {100 * np.percentile(np.abs(a), 95):.2f} %, worst {100 * np.max(np.abs(a)):.2f} %; "
+                         f"mean signed {100 * np.mean(a):+.2f} %")  # fmt: skip
     a = np.array(allerr)
     if a.size:
         lines += [f"- all: {a.size} bins, median {100 * np.median(a):.2f} %, 95th percentile "
                   f"{100 * np.percentile(a, 95):.2f} %, worst {100 * np.max(a):.2f} %", ""]  # fmt: skip
+    if normal:
+        d, s = np.array(normal).T
+        w = 1.0 / s**2
+        lines += [f"The 0-10 degree bin (the camera on the normal) holds too few exits per 0.1-mfp annulus for the 1 % "
+                  f"cut; merged into annuli of {NORMAL_MERGE / 10:g} mfp (0.05-30 mfp), those under 1.5 % noise: "
+                  f"{d.size} annuli, median |error| {100 * np.median(np.abs(d)):.2f} %, worst {100 * np.max(np.abs(d)):.2f} %, "
+                  f"noise-weighted mean {100 * np.sum(w * d) / np.sum(w):+.2f} % +- {100 / math.sqrt(np.sum(w)):.2f} %.",
+                  ""]  # fmt: skip
+
+
+#: reference radial bins (0.1 mfp) merged into one annulus for the 0-10 degree comparison
+NORMAL_MERGE = 10
+
+
+def _merged_annuli(res, qmc, qe, qx, k):
+    """(signed error, reference's relative standard error) of the model against the reference over annuli of k
+    radial bins (from 0.05 mfp), where the merged reference's noise is under 1.5 %."""
+    e = res.r_edges_mm
+    area = np.pi * (e[1:] ** 2 - e[:-1] ** 2)
+    out = []
+    start = int(np.searchsorted(res.r_mm, 0.05))
+    for i in range(start, qmc.size - k + 1, k):
+        sl = slice(i, i + k)
+        A = area[sl].sum()
+        ref = (qmc[sl] * area[sl]).sum() / A
+        err = math.sqrt(((qe[sl] * area[sl]) ** 2).sum()) / A
+        if ref > 0 and err < 0.015 * ref:
+            out.append(((qx[sl] * area[sl]).sum() / A / ref - 1.0, err / ref))
+    return out
 
 
 def _direct_vs_tables(run, ei: int, ap: float, order: int) -> np.ndarray:

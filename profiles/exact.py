@@ -24,9 +24,10 @@ in n and in six angular moments (mu_o^0 .. mu_o^5) of the exit cosine in air.  F
    in closed form (:func:`tail_integral`) beyond its last radius;
 2. the bins' annulus averages become point values by correcting each for the
    local log slope and curvature of the profile, then a cubic in log r;
-3. the exit radiance towards a camera at mu_o is the least-squares
-   polynomial in mu_o that reproduces the first four moments (a cubic:
-   :data:`RADIANCE_MOMENTS`), its shape smoothed along the radius
+3. the exit radiance towards a camera at mu_o is rebuilt from the first four
+   moments (:data:`RADIANCE_MOMENTS`) as T(mu_i) times a cubic in the internal
+   cosine mu_i (:func:`radiance_basis`: the Fresnel transmittance out, which
+   plain powers of mu_o cannot follow), its shape smoothed along the radius
    (:data:`ANGLE_SMOOTHING`) while the flux keeps the tallied value;
 4. index and g between the table's nodes: Lagrange interpolation of log Q at
    equal reduced albedo a' = sigma_s' / sigma_t' and reduced radius
@@ -71,10 +72,10 @@ TABLE_FORMAT = "layerlux.halfspace-table/1"
 _LOW_FIT = 4
 #: a relative level below which a table value counts as empty
 _EMPTY = 1e-300
-#: angular moments used to rebuild the radiance (a cubic in mu_o): against
-#: Chandrasekhar's H-function reflection law (eta 1, g 0, albedo 0.1-0.999,
-#: mu 0.3-1) the cubic is within 0.45%, while the quintic of all six moments
-#: the table holds amplifies their noise at mu = 1 to 2% (tests/test_exact.py)
+#: angular moments used to rebuild the radiance (four functions of :func:`radiance_basis`; for eta 1 a cubic
+#: in mu_o): against Chandrasekhar's H-function reflection law (eta 1, g 0, albedo 0.1-0.999, mu 0.3-1) the
+#: cubic is within 0.45%, while the quintic of all six moments the table holds amplifies their noise at
+#: mu = 1 to 2% (tests/test_exact.py)
 RADIANCE_MOMENTS = 4
 #: width (radial bins, 1/24 decade each) of the Gaussian that smooths the angular factor along the radius
 ANGLE_SMOOTHING = 2.0
@@ -193,7 +194,7 @@ class HalfspaceTable:
         and the flux itself is left as tallied.
         """
         H = self.H[gi][ei]
-        q = _q_vector(key, self.n_moments)
+        q = _q_vector(key, self.n_moments, float(self.etas[ei]))
         if key is None:
             return np.ascontiguousarray(H[..., 0])
         from scipy.ndimage import gaussian_filter1d
@@ -212,10 +213,15 @@ class HalfspaceTable:
         cdf[:, -1] = 1.0
         return np.diff(cdf, axis=1)
 
+    def q(self, key, ei: int) -> np.ndarray:
+        """The angular vector (M,) of a view key (see :func:`_q_vector`) for index node ``ei``."""
+        return _q_vector(key, self.n_moments, float(self.etas[ei]))
+
     def bin_mass(self, gi: int, ei: int, a: float, q: np.ndarray, key="unkeyed") -> np.ndarray:
         """Exit mass of every radial bin, projected on the angular vector q (M,), (X,) or (C, X) for C albedos.
 
-        ``key`` names q so that the projected table is cached (any hashable; "unkeyed" computes it afresh).
+        ``key`` names q so that the projected table is cached (any hashable; "unkeyed" computes it afresh);
+        a key's q is that of index node ``ei`` (:meth:`q`).
         """
         Hq = self._projected(gi, ei, key) if key != "unkeyed" else self.H[gi][ei] @ q
         mass = self.count_weights(gi, a) @ Hq.T
@@ -227,9 +233,8 @@ class HalfspaceTable:
         """The projected tables of index nodes ``eis`` at g node ``gi`` and their tails' Rayleigh masses scaled by
         C and the tail's angular factor, as one matrix (NB + K, E' X): what :meth:`bin_mass` sums, for one product
         with the count and tail weights of every albedo (:meth:`bin_masses`)."""
-        q = _q_vector(key, self.n_moments)
         hq = np.stack([self._projected(gi, ei, key).T for ei in eis])  # (E', NB, X)
-        pt = np.stack([self._tail_matrix(gi, ei) * (self.tail_c[gi, ei] * float(self.tail_ang[gi, ei] @ q))
+        pt = np.stack([self._tail_matrix(gi, ei) * (self.tail_c[gi, ei] * float(self.tail_ang[gi, ei] @ self.q(key, ei)))
                        for ei in eis])  # fmt: skip
         both = np.concatenate([hq, pt], axis=1)  # (E', NB + K, X)
         return np.ascontiguousarray(both.transpose(1, 0, 2).reshape(both.shape[1], -1))
@@ -433,28 +438,70 @@ def in_range(eta: float, g: float) -> bool:
     return e0 <= eta <= e1 and g0 <= g <= g1
 
 
-@lru_cache(maxsize=64)
-def _angular_vector(mu_v: float | None, M: int, cone_mu: float | None = None) -> np.ndarray:
-    """q (M,) with L(mu_v) = q . moments: the least-squares polynomial radiance (None: the flux, q = e_0).
+@lru_cache(maxsize=256)
+def _angular_vector(mu_v: float | None, M: int, cone_mu: float | None = None, eta: float = 1.0) -> np.ndarray:
+    """q (M,) with L(mu_v) = q . moments: the radiance of the basis :func:`radiance_basis` that reproduces the
+    first RADIANCE_MOMENTS moments (None: the flux, q = e_0).
 
-    Moments per unit area are M_m = 2 pi int_0^1 L(mu) mu^(m+1) dmu; with L a
-    polynomial of degree M - 1 that is G c = M, G_ml = 2 pi / (m + l + 2).
+    Moments per unit area are M_m = 2 pi int_0^1 L(mu) mu^(m+1) dmu; with
+    L = sum_k c_k phi_k that is G c = M, G_mk = 2 pi int phi_k mu^(m+1) dmu,
+    and L(mu_v) = phi(mu_v) . G^-1 M.  For eta 1 the basis is the powers of mu
+    (G_mk = 2 pi / (m + k + 2)).
     """
     if mu_v is None:
         q = np.zeros(M)
         q[0] = 1.0
         return q
     K = min(M, RADIANCE_MOMENTS)
-    m = np.arange(K)
-    G = 2.0 * np.pi / (m[:, None] + m[None, :] + 2.0)
+    G = _moment_matrix(float(eta), K)
     if cone_mu is None:
-        v = mu_v ** m.astype(float)
+        v = radiance_basis(np.array([mu_v]), eta, K)[0]
     else:
         # the radiance averaged over the exit cone [cone_mu, 1] with the projected-solid-angle weight mu dmu
-        v = (1.0 - cone_mu ** (m + 2.0)) / (m + 2.0) / (0.5 * (1.0 - cone_mu**2))
+        x, w = np.polynomial.legendre.leggauss(_BASIS_NODES)
+        mu = cone_mu + (1.0 - cone_mu) * 0.5 * (x + 1.0)
+        wmu = w * mu
+        v = wmu @ radiance_basis(mu, eta, K) / wmu.sum()
     q = np.zeros(M)
-    q[:K] = np.linalg.solve(G, v)
+    q[:K] = np.linalg.solve(G.T, v)
     return q
+
+
+#: Gauss-Legendre nodes of the basis's moment integrals on [0, 1] (and of a cone's average)
+_BASIS_NODES = 96
+
+
+def radiance_basis(mu_o: np.ndarray, eta: float, K: int) -> np.ndarray:
+    """The K functions of the exit cosine in air mu_o that the radiance is rebuilt from, (..., K):
+    T(mu_i) mu_i^k, with mu_i the internal cosine that refracts to mu_o and T the Fresnel transmittance out.
+
+    The light inside a half-space just below its surface has a smooth angular
+    shape (a low polynomial in mu_i); what leaves is that times T(mu_i), which
+    falls to 0 at grazing exit.  Plain powers of mu_o (what the moments were
+    fitted with before) must bend to follow T near mu_o = 0 and missed at
+    mu_o = 1: at eta 1.4, albedo 0.9-0.98, 0.3-30 transport mean free paths,
+    the cubic of mu_o read the radiance on the normal 1.5-2% above this basis's
+    (the Monte Carlo's direct counts in a window about the normal agree with
+    this basis: benchmarks/reports/exact/layered_camera.md).  For eta 1, T = 1
+    and mu_i = mu_o: the powers of mu_o.
+    """
+    mu_o = np.clip(np.asarray(mu_o, float), 0.0, 1.0)
+    k = np.arange(K)
+    if eta == 1.0:
+        return mu_o[..., None] ** k
+    mu_i = np.sqrt(1.0 - (1.0 - mu_o * mu_o) / (eta * eta))
+    return _fresnel_t(mu_i, eta)[..., None] * mu_i[..., None] ** k
+
+
+@lru_cache(maxsize=64)
+def _moment_matrix(eta: float, K: int) -> np.ndarray:
+    """G (K, K): G_mk = 2 pi int_0^1 phi_k(mu) mu^(m+1) dmu of :func:`radiance_basis`."""
+    m = np.arange(K)
+    if eta == 1.0:
+        return 2.0 * np.pi / (m[:, None] + m[None, :] + 2.0)
+    x, w = np.polynomial.legendre.leggauss(_BASIS_NODES)
+    mu = 0.5 * (x + 1.0)
+    return 2.0 * np.pi * np.einsum("n,nm,nk->mk", 0.5 * w, mu[:, None] ** (m[None, :] + 1.0), radiance_basis(mu, eta, K))
 
 
 def _bins_to_points(mass: np.ndarray, x_edges: np.ndarray, dln: float) -> tuple[np.ndarray, np.ndarray]:
@@ -628,7 +675,6 @@ def multiple(sigma_a, sigma_s_prime, eta: float, g: float, r_mm: np.ndarray, vie
         key = ("cone", float(cone_deg))
     else:
         key = ("view", float(view_deg))
-    q = _q_vector(key, tab.n_moments)
     r = np.ascontiguousarray(np.asarray(r_mm, float))
     gidx, gw = _stencil("g", float(g), G_ORDER)
     eidx, ew = _stencil("eta", float(eta), 3)
@@ -661,7 +707,7 @@ def multiple(sigma_a, sigma_s_prime, eta: float, g: float, r_mm: np.ndarray, vie
             lx = np.maximum(ln_r[None, :] + (ln_st + ln_c[k])[:, None], ln_floor)
             beyond = (lx - t0) * (1.0 / h) > t.size - 1  # the kernel's own test, in the same arithmetic
             if beyond.any():
-                _tail_beyond(tab, int(gidx[k]), eidx, ew, ap, q, lx, beyond, over[k])
+                _tail_beyond(tab, int(gidx[k]), eidx, ew, ap, key, lx, beyond, over[k])
     logs, dark = _profile_sum(t0, h, ys, slopes, ln_c, ln_st, ln_r, ln_floor, np.asarray(gw, float), ln_scale,
                               over)  # fmt: skip
     out = np.exp(logs, out=logs)
@@ -669,7 +715,7 @@ def multiple(sigma_a, sigma_s_prime, eta: float, g: float, r_mm: np.ndarray, vie
     return out[0] if scalar else out
 
 
-def _tail_beyond(tab: HalfspaceTable, gi: int, eidx, ew, ap, q, lx: np.ndarray, beyond: np.ndarray, yo: np.ndarray):
+def _tail_beyond(tab: HalfspaceTable, gi: int, eidx, ew, ap, key, lx: np.ndarray, beyond: np.ndarray, yo: np.ndarray):
     """Beyond the table (``beyond``, (C, n)) only the diffusion asymptote is left: written into yo (C, n) in place.
 
     Evaluated at every such radius (the closed form of :meth:`HalfspaceTable.tail_density` is vectorised; an
@@ -681,7 +727,7 @@ def _tail_beyond(tab: HalfspaceTable, gi: int, eidx, ew, ap, q, lx: np.ndarray, 
         x = np.exp(lx[c, beyond[c]])
         lt = 0.0
         for ei, we in zip(eidx, ew):
-            dens = tab.tail_density(gi, ei, float(a_g[c]), x) * float(tab.tail_ang[gi, ei] @ q)
+            dens = tab.tail_density(gi, ei, float(a_g[c]), x) * float(tab.tail_ang[gi, ei] @ tab.q(key, ei))
             with np.errstate(divide="ignore", invalid="ignore"):
                 lt = lt + we * np.log(np.maximum(dens, 0.0))
         yo[c, beyond[c]] = np.where(np.isfinite(lt), lt, -np.inf)
@@ -804,14 +850,15 @@ def _stencil(axis: str, x: float, order: int) -> tuple[np.ndarray, np.ndarray]:
     return _lagrange(tab.g if axis == "g" else tab.etas, x, order)
 
 
-@lru_cache(maxsize=64)
-def _q_vector(key, M: int) -> np.ndarray:
-    """The angular projection for a view key: None (flux), ("view", deg) or ("cone", deg); pi L for the last two."""
+@lru_cache(maxsize=256)
+def _q_vector(key, M: int, eta: float = 1.0) -> np.ndarray:
+    """The angular projection for a view key: None (flux), ("view", deg) or ("cone", deg); pi L for the last two,
+    for a table node of index ``eta`` (the basis follows its Fresnel transmittance, :func:`radiance_basis`)."""
     if key is None:
         return _angular_vector(None, M)
     if key[0] == "cone":
-        return np.pi * _angular_vector(1.0, M, math.cos(math.radians(key[1])))
-    return np.pi * _angular_vector(math.cos(math.radians(key[1])), M)
+        return np.pi * _angular_vector(1.0, M, math.cos(math.radians(key[1])), float(eta))
+    return np.pi * _angular_vector(math.cos(math.radians(key[1])), M, None, float(eta))
 
 
 def _fresnel_t(mu_i: np.ndarray, eta: float) -> np.ndarray:

@@ -18,7 +18,7 @@ angular moments mu_o^0..mu_o^3 of the exit cosine in air (summed over the
 surface).  For a material the bins are weighted by a^n, exactly as in
 :mod:`layerlux.profiles.exact` (the same count-bin quadrature and the same
 n^-3/2 closure of the histories longer than n_max), and the moments become
-the exit radiance by the same least-squares cubic in mu_o.  The azimuth of
+the exit radiance on the same basis (:func:`exact.radiance_basis`).  The azimuth of
 the exit about the normal is averaged out (the radiance is that of the ring
 at mu_o): for oblique light the multiply-scattered light is not quite
 symmetric about the normal, and this ring average is an approximation
@@ -55,8 +55,8 @@ from importlib import resources
 
 import numpy as np
 
-from .exact import (RADIANCE_MOMENTS, _hg, _lagrange, _reduced_albedo_to_node, count_weights, tail_weights,
-                    unpack_g_node)
+from .exact import (RADIANCE_MOMENTS, _hg, _lagrange, _moment_matrix, _reduced_albedo_to_node, count_weights,
+                    radiance_basis, tail_weights, unpack_g_node)
 from .fresnel import fresnel_reflectance
 
 __all__ = ["IncidenceTable", "table", "in_range", "multiple_moments", "multiple_radiance", "single_radiance",
@@ -177,27 +177,27 @@ def multiple_radiance(sigma_a, sigma_s_prime, eta: float, g: float, mu_in, mu_ou
     ``mu_in`` (internal) and ``mu_out`` broadcast together; one channel gives
     their shape, C channels (C,) + that shape.  Linear in mu_in between the
     table's cosines, held below the lowest (0.1); the radiance in mu_out is
-    the cubic of the moments (ring average about the normal).
+    rebuilt from the moments on :func:`exact.radiance_basis` (ring average about the normal).
     """
     scalar = np.ndim(sigma_a) == 0 and np.ndim(sigma_s_prime) == 0
     mom = multiple_moments(sigma_a, sigma_s_prime, eta, g)  # (C, U, M)
     mi, mo = np.broadcast_arrays(np.asarray(mu_in, float), np.asarray(mu_out, float))
     M = mom.shape[-1]
     lo, hi, t = _mu_weights(mi)
-    Q = np.pi * _poly_matrix(mo, M)  # (..., M): pi L = Q . moments
+    Q = np.pi * _poly_matrix(mo, M, eta)  # (..., M): pi L = Q . moments
     out = (1.0 - t) * np.einsum("c...m,...m->c...", mom[:, lo], Q) + t * np.einsum("c...m,...m->c...", mom[:, hi], Q)
     out = np.maximum(out, 0.0)
     return out[0] if scalar else out
 
 
-def _poly_matrix(mu_out: np.ndarray, M: int) -> np.ndarray:
-    """Rows q(mu_out) of :func:`exact._angular_vector`, for an array of cosines, (..., M)."""
+def _poly_matrix(mu_out: np.ndarray, M: int, eta: float = 1.0) -> np.ndarray:
+    """Rows q(mu_out) of :func:`exact._angular_vector` for an array of cosines, (..., M), the basis of index
+    ``eta`` (:func:`exact.radiance_basis`)."""
     K = min(M, RADIANCE_MOMENTS)
-    m = np.arange(K)
-    G = 2.0 * np.pi / (m[:, None] + m[None, :] + 2.0)
-    V = np.clip(mu_out, 0.0, 1.0)[..., None] ** m
-    out = np.zeros(mu_out.shape + (M,))
-    out[..., :K] = np.linalg.solve(G, V.reshape(-1, K).T).T.reshape(V.shape)
+    G = _moment_matrix(float(eta), K)
+    V = radiance_basis(np.clip(mu_out, 0.0, 1.0), float(eta), K)
+    out = np.zeros(np.shape(mu_out) + (M,))
+    out[..., :K] = np.linalg.solve(G.T, V.reshape(-1, K).T).T.reshape(V.shape)
     return out
 
 

@@ -108,7 +108,7 @@ PER_DECADE = 12
 #: the radial bins span R_LO_MFP transport mean free paths (of the most scattering layer) to R_HI_SCALE x the
 #: Monte Carlo's default r_max
 R_LO_MFP, R_HI_SCALE = 3e-3, 2.0
-#: angular moments tallied per bin (mu_o^0 .. mu_o^3: the cubic the radiance is rebuilt from)
+#: angular moments tallied per bin (mu_o^0 .. mu_o^3: what the radiance is rebuilt from, exact.radiance_basis)
 N_MOMENTS = 4
 #: histories kept per geometry cache
 _CACHE_GEOMETRIES = 8
@@ -992,8 +992,8 @@ def camera_window(view_deg: float, cone_deg: float = 0.0) -> tuple[float, float,
     singles of every layer, :mod:`layerlux.profiles.layered_single`) for an oblique camera.
 
     The radiance towards the camera is the exits' mass in that window (no
-    angular model): rebuilding it from the four moments' least-squares cubic
-    in mu_o is biased where the angular shape is peaked, near the beam (on a
+    angular model): rebuilding it from the four moments (measured with their
+    least-squares cubic in mu_o) is biased where the angular shape is peaked, near the beam (on a
     0.3 mm coat over a base, against direct counts of 3e6 histories in the
     15-degree cone: -10% at 0.1 mean free paths, +4 to +6% at 0.4-0.8, from the
     same histories, so not noise).  The window's own bias, a radiance that

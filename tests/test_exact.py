@@ -181,6 +181,24 @@ def test_against_the_independent_monte_carlo():
     assert np.all(np.abs(q_bins[ok] - q_mc[ok]) <= 3 * q_err[ok] + 0.015 * q_mc[ok])
 
 
+def test_the_radiance_on_the_normal_against_the_independent_monte_carlo():
+    # the camera on the normal is where rebuilding the radiance from four angular moments is least
+    # constrained (the end of the cosine range): the MCML-rules Monte Carlo's [0, 10] degree exit bin over
+    # the annulus 0.5-4.5 transport mean free paths at a' = 0.9, eta 1.4 (4e6 packets, its standard error
+    # 0.56%) against the tables' cone average.  Within 3 sigma; the plain cubic in mu_o the tables used
+    # before read +1.1 to +2.8% here over seeds 1-4 (this basis -0.7 to +0.9%)
+    stack = LayerStack((Layer(0.1, 0.9, 1.4, math.inf),))
+    res = montecarlo.simulate(stack, 4_000_000, seed=2, r_max_mm=4.5, n_r=9, n_theta=9)
+    L, Le = res.radiance("R")
+    e = res.r_edges_mm
+    area = np.pi * (e[2:] ** 2 - e[1:-1] ** 2)  # the annuli from 0.5 mm out
+    q_mc = math.pi * float((L[0, 1:, 0] * area).sum() / area.sum())
+    q_err = math.pi * float(np.sqrt(((Le[0, 1:, 0] * area) ** 2).sum()) / area.sum())
+    rs = np.linspace(0.5, 4.5, 1025)[:-1] + 2.0 / 1024  # midpoints: the annulus average with the weight r dr
+    q = radiance(stack, rs, cone_deg=10.0, model="exact")[0]
+    ours = float((q * rs).sum() / rs.sum())
+    assert abs(ours - q_mc) <= 3.0 * q_err, (ours / q_mc - 1.0, q_err / q_mc)
+
 def test_models_used_and_fallback():
     assert models_used(_half_space(0.9, 1.4)) == [["exact (tables)"] * 3]
     assert models_used(_half_space(0.9, 1.4), "diffusion") == [["diffusion"] * 3]
@@ -242,10 +260,9 @@ def test_index_nodes_at_once_equal_one_at_a_time():
     tab = exact.table()
     a = np.array([0.3, 0.9, 0.999])
     for key in (None, ("view", 30.0), ("cone", 15.0)):
-        q = exact._q_vector(key, tab.n_moments)
         both = tab.bin_masses(1, (2, 3, 4), a, key)
         for k, ei in enumerate((2, 3, 4)):
-            np.testing.assert_allclose(both[k], tab.bin_mass(1, ei, a, q, key), rtol=1e-12, atol=0)
+            np.testing.assert_allclose(both[k], tab.bin_mass(1, ei, a, tab.q(key, ei), key), rtol=1e-12, atol=0)
     t, ys = exact._bins_to_points(tab.bin_masses(0, (3,), a, None), tab.x_edges, tab.dln_x)
     rows = ys.reshape(-1, ys.shape[-1]).copy()
     rows[1, :3] = -np.inf  # an empty start: the slope comes from the next finite bins
@@ -259,7 +276,6 @@ def _multiple_node_by_node(sa, ssp, eta, g, r, view_deg):
     and beyond the table the tail's density evaluated at every radius (no interpolation grid)."""
     tab = exact.table()
     key = None if view_deg is None else ("view", float(view_deg))
-    q = exact._q_vector(key, tab.n_moments)
     st_p = sa + ssp
     ap = ssp / st_p
     gidx, gw = exact._lagrange(tab.g, g, exact.G_ORDER)
@@ -271,6 +287,7 @@ def _multiple_node_by_node(sa, ssp, eta, g, r, view_deg):
         lx = np.log(np.maximum(r[None, :] * (st_p * c_g)[:, None], 0.1 * tab.x_edges[1]))
         y, slope, tail = 0.0, 0.0, 0.0
         for ei, we in zip(eidx, ew):
+            q = tab.q(key, ei)  # the index node's own basis
             t, ys = exact._bins_to_points(tab.bin_mass(gi, ei, a_g, q, key), tab.x_edges, tab.dln_x)
             with np.errstate(invalid="ignore"):
                 y = y + we * ys
