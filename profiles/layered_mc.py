@@ -857,6 +857,11 @@ def _smooth(mass: np.ndarray, count: np.ndarray, edges: np.ndarray) -> np.ndarra
     profile's log is smooth in log r on these scales (a power law near the
     beam, a slowly bending exponential far out), so the quadratic adds a bias
     well below the noise it removes.
+
+    Each run of consecutive smoothed bins is then scaled to hold the mass the
+    run tallied: the fit of a log does not conserve mass (on thin slabs, where
+    every bin is thin, it moved 2 pi int r R dr by -1.9 to +1.9% of the
+    histories' total); the run's tally does.
     """
     out = mass.copy()
     e = edges[1:-1]
@@ -867,7 +872,19 @@ def _smooth(mass: np.ndarray, count: np.ndarray, edges: np.ndarray) -> np.ndarra
     ok = (m > 0) & (n > 0)
     with np.errstate(divide="ignore"):
         y = np.where(ok, np.log(np.where(ok, m, 1.0) / area), 0.0)
-    out[1:-1] = _smooth_windows(m, n, t, y, ok, area, SMOOTH_COUNT, SMOOTH_HALF_WIDTH)
+    sm = _smooth_windows(m, n, t, y, ok, area, SMOOTH_COUNT, SMOOTH_HALF_WIDTH)
+    out[1:-1] = _conserve_runs(m, sm, ok & (n < SMOOTH_COUNT))
+    return out
+
+
+def _conserve_runs(raw: np.ndarray, smoothed: np.ndarray, thin: np.ndarray) -> np.ndarray:
+    """``smoothed`` with each run of consecutive ``thin`` bins scaled to the run's ``raw`` total."""
+    out = smoothed.copy()
+    step = np.diff(np.concatenate([[0], thin.astype(np.int8), [0]]))
+    for a, b in zip(np.nonzero(step == 1)[0], np.nonzero(step == -1)[0]):
+        got = float(out[a:b].sum())
+        if got > 0.0:
+            out[a:b] *= float(raw[a:b].sum()) / got
     return out
 
 
@@ -931,10 +948,40 @@ def _bins_to_values(mass: np.ndarray, edges: np.ndarray, r: np.ndarray, count: n
         if np.any(gap):
             y = y.copy()
             y[gap] = np.interp(t[gap], t[held], y[held])
-    slope = _low_slope(t, y)
+    low = float(np.clip(_low_slope(t, y), -1.5, 0.0))
+    if count is not None and count[0] >= CORE_COUNT and mass[0] > 0 and np.isfinite(y[0]):
+        low = _core_slope(float(mass[0]), float(y[0]), float(t[0]), float(edges[1]))
     lr = np.log(np.maximum(r, 1e-3 * edges[1]))
-    out = np.exp(_interp_log(t, y, lr, float(np.clip(slope, -1.5, 0.0))))
+    out = np.exp(_interp_log(t, y, lr, low))
     return np.where(np.isfinite(out), out, 0.0)
+
+
+#: effective exits inside the first radial edge above which the profile's power law below the first log bin is
+#: the one that holds their mass (:func:`_core_slope`); fewer, and it continues the first bins' slope
+CORE_COUNT = 25.0
+
+
+def _core_slope(m0: float, y0: float, t0: float, r_lo: float) -> float:
+    """The slope s of the power law exp(y0) (r / r0)^s (r0 = exp(t0), the first log bin's centre) that carries
+    the mass m0 tallied inside r_lo: 2 pi exp(y0) r0^2 u^(s+2) / (s+2) = m0 with u = r_lo / r0, s in [-1.9, 4].
+
+    Continuing the first bins' slope instead put 2-3x the tallied mass there on a thin slab, where that core
+    holds 2% of the light (the slope of the r^-1 rise towards the entry point flattens inside r_lo).
+    """
+    ln_u = math.log(r_lo) - t0
+    target = math.log(m0 / (2.0 * math.pi)) - y0 - 2.0 * t0  # ln(u^p / p), decreasing in p = s + 2 (u < 1)
+    lo, hi = 0.1, 6.0
+    if lo * ln_u - math.log(lo) <= target:
+        return lo - 2.0
+    if hi * ln_u - math.log(hi) >= target:
+        return hi - 2.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if mid * ln_u - math.log(mid) > target:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi) - 2.0
 
 
 def profiles(stack: LayerStack, r_mm: np.ndarray, *, what: str, view_deg: float = 0.0, cone_deg: float = 0.0,

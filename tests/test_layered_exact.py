@@ -120,6 +120,21 @@ def test_profile_integrates_to_the_total_and_finite_slabs_transmit():
     assert abs(tot_R - r_ref) <= 4.0 * math.hypot(r_err, 2 * r_err)
 
 
+
+def test_a_thin_slabs_profiles_hold_the_histories_totals():
+    # a 0.08 mm two-layer slab: few exits per radial bin everywhere (every bin smoothed) and 1-2% of the
+    # reflected light inside the first radial edge. The Monte Carlo part's 2 pi int r R dr and int r T dr
+    # against the tallies they were made from: the smoothing's fit of a log moved them by 0.6-4.6% and the
+    # power law below the first bin put 2-3x the tallied mass there, before each was made to hold its tally;
+    # what is left is the bins' centre correction (second order, ~1e-4)
+    slab = LayerStack((Layer([1e-4, 1e-3, 1e-2], [0.8, 0.5, 0.2], 1.3, 0.02, g=0.5),
+                       Layer([3e-3, 3e-3, 3e-3], [0.9, 0.4, 0.13], 1.8, 0.06, g=0.3)))  # fmt: skip
+    r = np.geomspace(1e-6, 1e3, 6000)
+    tot_R, tot_T, _ = layered_mc.totals(slab, seed=3)
+    for what, tot in (("R", tot_R), ("T", tot_T)):
+        prof = layered_mc.profiles(slab, r, what=what, seed=3)
+        np.testing.assert_allclose(np.trapezoid(2 * np.pi * r * r * prof, np.log(r), axis=1), tot, rtol=1e-3)
+
 def test_a_large_step_simulates_afresh_and_a_small_one_reweights():
     layered_mc.CACHE.clear()
     a = _coat_over_base(base_sa=0.35)
