@@ -51,6 +51,7 @@ def open_client(scheduler: str | None = None, jobs: int = 1, *, say: Callable[[s
     say = say or (lambda text: print(text, file=sys.stderr, flush=True))
     cluster = None
     if scheduler:
+        _reachable(scheduler)
         try:
             client = distributed.Client(scheduler, timeout="10s")
         except (OSError, TimeoutError) as exc:
@@ -70,6 +71,29 @@ def open_client(scheduler: str | None = None, jobs: int = 1, *, say: Callable[[s
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _reachable(scheduler: str) -> None:
+    """A one-line error at once where a tcp:// scheduler's port refuses connections (dask itself retries until
+    its 10 s timeout); other addresses and slow answers are left to dask."""
+    import socket
+    from urllib.parse import urlsplit
+
+    if not scheduler.startswith("tcp://"):
+        return
+    try:
+        parts = urlsplit(scheduler)
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        return
+    if not host or port is None:
+        return
+    try:
+        socket.create_connection((host, port), timeout=2.0).close()
+    except ConnectionRefusedError:
+        raise ValueError(f"--scheduler {scheduler}: cannot connect: connection refused") from None
+    except OSError:
+        return  # unreachable or slow: dask says so after its own timeout
 
 
 def chunk_map(client, *, retries: int = RETRIES):
