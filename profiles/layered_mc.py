@@ -956,9 +956,11 @@ def _bins_to_values(mass: np.ndarray, edges: np.ndarray, r: np.ndarray, count: n
     return np.where(np.isfinite(out), out, 0.0)
 
 
-#: effective exits inside the first radial edge above which the profile's power law below the first log bin is
-#: the one that holds their mass (:func:`_core_slope`); fewer, and it continues the first bins' slope
-CORE_COUNT = 25.0
+#: effective exits inside the first radial edge from which the profile's power law below the first log bin is
+#: the one that holds their mass (:func:`_core_slope`; 10 exits: a 30% error on a core that holds ~1e-4 of the
+#: light on most stacks, 1-2% on thin slabs, where continuing the first bins' slope was 60% off); fewer, and it
+#: continues that slope
+CORE_COUNT = 10.0
 
 
 def _core_slope(m0: float, y0: float, t0: float, r_lo: float) -> float:
