@@ -404,6 +404,9 @@ def main(argv=None):
                     help="section 2b alone (views 0-60 degrees), written to views.md in --out")
     ap.add_argument("--speed-only", action="store_true",
                     help="section 1 alone, written to speed.md in --out (README.md is left as it is)")
+    ap.add_argument("--accuracy-only", action="store_true",
+                    help="sections 2 and 4 alone (the [0, 30] degree cone and the accuracy map), written to "
+                         "accuracy.md and accuracy_map.png in --out")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -421,6 +424,16 @@ def main(argv=None):
         views(lines, args.photons, args.seed)
         lines.append(f"Report made in {time.time() - t0:.0f} s.")
         (out / "views.md").write_text("\n".join(lines) + "\n")
+        print("\n".join(lines))
+        return
+    if args.accuracy_only:
+        lines[0] = "# The exact half-space model: the [0, 30] degree cone and the accuracy map"
+        lines[2] = lines[2].replace("`benchmarks/bench_exact.py`",
+                                    f"`benchmarks/bench_exact.py --accuracy-only --photons {args.photons}`")
+        accuracy(lines, args.photons, args.seed)
+        accuracy_map(lines, out)
+        lines.append(f"Report made in {time.time() - t0:.0f} s.")
+        (out / "accuracy.md").write_text("\n".join(lines) + "\n")
         print("\n".join(lines))
         return
     speed(lines)
