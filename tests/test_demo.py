@@ -1,7 +1,8 @@
 """`layerlux demo --quick`: the whole pipeline on the bundled sample data, end to end.
 
 One quick run (a 20 mm bunny remeshed to ~1500 vertices, 96x72 pictures, a
-short fit; about 10 s) is shared by the checks below; it runs in-process
+short fit; about 45 s on the 2-core development machine, 34 s of it the fit with
+the exact layered model) is shared by the checks below; it runs in-process
 through ``layerlux.cli.main`` so that pytest's ``filterwarnings = error``
 sees any warning the pipeline lets escape.  The fit's numbers are not
 compared with the truth here (the quick fit stops on its budget; the full
