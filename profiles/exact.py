@@ -194,7 +194,7 @@ class HalfspaceTable:
         and the flux itself is left as tallied.
         """
         H = self.H[gi][ei]
-        q = _q_vector(key, self.n_moments, float(self.etas[ei]))
+        q = self.q(key, ei)
         if key is None:
             return np.ascontiguousarray(H[..., 0])
         from scipy.ndimage import gaussian_filter1d
@@ -452,19 +452,24 @@ def _angular_vector(mu_v: float | None, M: int, cone_mu: float | None = None, et
         q = np.zeros(M)
         q[0] = 1.0
         return q
-    K = min(M, RADIANCE_MOMENTS)
-    G = _moment_matrix(float(eta), K)
     if cone_mu is None:
-        v = radiance_basis(np.array([mu_v]), eta, K)[0]
-    else:
-        # the radiance averaged over the exit cone [cone_mu, 1] with the projected-solid-angle weight mu dmu
-        x, w = np.polynomial.legendre.leggauss(_BASIS_NODES)
-        mu = cone_mu + (1.0 - cone_mu) * 0.5 * (x + 1.0)
-        wmu = w * mu
-        v = wmu @ radiance_basis(mu, eta, K) / wmu.sum()
-    q = np.zeros(M)
-    q[:K] = np.linalg.solve(G.T, v)
-    return q
+        return radiance_rows(np.array([mu_v]), M, eta)[0]
+    # the radiance averaged over the exit cone [cone_mu, 1] with the projected-solid-angle weight mu dmu
+    x, w = np.polynomial.legendre.leggauss(_BASIS_NODES)
+    mu = cone_mu + (1.0 - cone_mu) * 0.5 * (x + 1.0)
+    wmu = w * mu
+    return wmu @ radiance_rows(mu, M, eta) / wmu.sum()
+
+
+def radiance_rows(mu_out: np.ndarray, M: int, eta: float = 1.0) -> np.ndarray:
+    """Rows q(mu_out) (..., M) with L(mu_out) = q . moments (M tallied, the first RADIANCE_MOMENTS used): the
+    radiance of :func:`radiance_basis` for index ``eta`` that reproduces those moments, at an array of exit
+    cosines in air."""
+    K = min(M, RADIANCE_MOMENTS)
+    V = radiance_basis(np.clip(mu_out, 0.0, 1.0), float(eta), K)
+    out = np.zeros(np.shape(mu_out) + (M,))
+    out[..., :K] = np.linalg.solve(_moment_matrix(float(eta), K).T, V.reshape(-1, K).T).T.reshape(V.shape)
+    return out
 
 
 #: Gauss-Legendre nodes of the basis's moment integrals on [0, 1] (and of a cone's average)

@@ -55,8 +55,8 @@ from importlib import resources
 
 import numpy as np
 
-from .exact import (RADIANCE_MOMENTS, _hg, _lagrange, _moment_matrix, _reduced_albedo_to_node, count_weights,
-                    radiance_basis, tail_weights, unpack_g_node)
+from .exact import (_hg, _lagrange, _reduced_albedo_to_node, count_weights, radiance_rows, tail_weights,
+                    unpack_g_node)
 from .fresnel import fresnel_reflectance
 
 __all__ = ["IncidenceTable", "table", "in_range", "multiple_moments", "multiple_radiance", "single_radiance",
@@ -184,21 +184,10 @@ def multiple_radiance(sigma_a, sigma_s_prime, eta: float, g: float, mu_in, mu_ou
     mi, mo = np.broadcast_arrays(np.asarray(mu_in, float), np.asarray(mu_out, float))
     M = mom.shape[-1]
     lo, hi, t = _mu_weights(mi)
-    Q = np.pi * _poly_matrix(mo, M, eta)  # (..., M): pi L = Q . moments
+    Q = np.pi * radiance_rows(mo, M, eta)  # (..., M): pi L = Q . moments
     out = (1.0 - t) * np.einsum("c...m,...m->c...", mom[:, lo], Q) + t * np.einsum("c...m,...m->c...", mom[:, hi], Q)
     out = np.maximum(out, 0.0)
     return out[0] if scalar else out
-
-
-def _poly_matrix(mu_out: np.ndarray, M: int, eta: float = 1.0) -> np.ndarray:
-    """Rows q(mu_out) of :func:`exact._angular_vector` for an array of cosines, (..., M), the basis of index
-    ``eta`` (:func:`exact.radiance_basis`)."""
-    K = min(M, RADIANCE_MOMENTS)
-    G = _moment_matrix(float(eta), K)
-    V = radiance_basis(np.clip(mu_out, 0.0, 1.0), float(eta), K)
-    out = np.zeros(np.shape(mu_out) + (M,))
-    out[..., :K] = np.linalg.solve(G.T, V.reshape(-1, K).T).T.reshape(V.shape)
-    return out
 
 
 def single_radiance(sigma_a: float, sigma_s_prime: float, eta: float, g: float, mu_in, mu_out_air, cos_phi,

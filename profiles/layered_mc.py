@@ -977,13 +977,10 @@ def _core_slope(m0: float, y0: float, t0: float, r_lo: float) -> float:
         return lo - 2.0
     if hi * ln_u - math.log(hi) >= target:
         return hi - 2.0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if mid * ln_u - math.log(mid) > target:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi) - 2.0
+    # u^p / p = e^target with L = -ln u: p L e^(p L) = L e^(-target), so p = W(L e^(-target)) / L
+    from scipy.special import lambertw
+
+    return float(lambertw(-ln_u * math.exp(-target)).real) / -ln_u - 2.0
 
 
 def profiles(stack: LayerStack, r_mm: np.ndarray, *, what: str, view_deg: float = 0.0, cone_deg: float = 0.0,

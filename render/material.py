@@ -113,11 +113,11 @@ def _exit_table_halfspace(layer, eta: float) -> tuple[np.ndarray, np.ndarray]:
 def _exit_table_layered(stack) -> tuple[np.ndarray, np.ndarray]:
     """K for a Monte Carlo stack: the normal-incidence exit shape for every entering cosine, (3, 2, O)."""
     from layerlux.profiles import layered_mc
-    from layerlux.profiles.incidence import _poly_matrix
+    from layerlux.profiles.exact import radiance_rows
 
     mom = layered_mc.exit_moments(stack)  # (3, M) per entering power
     mu_out = np.linspace(0.0, 1.0, EXIT_MU_OUT)
-    Q = np.pi * _poly_matrix(mu_out, mom.shape[1], float(stack.layers[0].eta)) @ mom.T  # (O, 3)
+    Q = np.pi * radiance_rows(mu_out, mom.shape[1], float(stack.layers[0].eta)) @ mom.T  # (O, 3)
     K = np.maximum(Q.T / np.maximum(mom[:, :1], 1e-300), 0.0)
     return np.repeat(K[:, None, :], 2, axis=1), np.array([0.0, 1.0])
 
