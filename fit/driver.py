@@ -20,9 +20,9 @@ Steps:
    settles;
    A template the layered Monte Carlo serves goes another way (5c): short
    rounds from several coat thicknesses (:func:`_thickness_starts`), rounds
-   on histories centred at each round's start (:func:`_centred_rounds`), and
-   a last round on the mean of :data:`MC_SEEDS` seeds' models
-   (:func:`_seed_ensemble`);
+   on histories centred at the best point so far, each kept only where fresh
+   histories at its end confirm it (:func:`_centred_rounds`), and the same
+   rounds on the mean of :data:`MC_SEEDS` seeds' models;
 6. the Jacobian at the optimum gives the uncertainties and correlations
    (:mod:`layerlux.fit.result`); for a layered Monte Carlo fit they also hold
    what the model's own noise moves the optimum by (:func:`_seed_covariance`);
@@ -96,7 +96,14 @@ LAYERED_LOCAL = "lm"
 #: same point), the move in every coordinate below which rounds stop, and the first trust region of the rounds
 #: after the first (unit-cube coordinates; the first round's is 0.05)
 MC_ROUNDS, MC_PINNED_ESS, MC_ROUND_TOL, MC_ROUND_STEP = 8, 0.3, 0.01, 0.005
-#: independent Monte Carlo seeds of a layered fit (see _seed_ensemble): its last round fits the mean of their
+#: rejections in a row that end the rounds: a round's end is kept only where histories simulated afresh there give
+#: a lower chi^2 than the best point's.  Without that test the rounds walked away from the optimum: case 1 of
+#: benchmarks/fit_layered_exact.py started at the truth (coat thickness fixed) ended at chi^2 765 for the truth's
+#: 155, each round fitting the last one's noise (rounds' reweighted chi^2 251, 375, 501, 850, 1264, ...)
+MC_REJECTS = 2
+#: the tag of a rejected round's stages (its end's fresh chi^2 against the best point's)
+_REJECTED_TAG = " rejected: fresh chi^2 {c:.1f} >= {best:.1f}"
+#: independent Monte Carlo seeds of a layered fit (see _centred_rounds): its last rounds fit the mean of their
 #: models, and what the mean's noise moves the result by is in the error bars (_seed_covariance).  One
 #: seed's noise moves a fit far beyond its chi^2 error bars: on a coat of 0.9 transport mean free paths
 #: (benchmarks/fit_layered_exact.py, case 1), seed 0 fitted its thickness 5.8% low, seed 5 60% low, each with a
@@ -108,6 +115,11 @@ MC_SEEDS = 4
 #: benchmarks/fit_layered_exact.py case 1: reduced chi^2 1.14 on the round's histories, data-only chi^2 1165 on 270
 #: bins from four seeds simulated at the same point, the truth's 185), and an optimiser finds such points
 MC_ENSEMBLE_ROUNDS = 3
+#: a centring of a layered fit's histories simulates each channel at its own coefficients: outside a pinned block
+#: the cache serves a channel from another channel's run reweighted down to layered_mc.MIN_ESS (0.3), so a round's
+#: "fresh" model was partly a reweighting (benchmarks/fit_layered_exact.py case 1 at the truth: blue served by the red
+#: run at a relative effective sample size of 0.52)
+CENTRE_ESS = 0.999
 #: half-width, in bins, of the running mean that smooths the measured model variance along r
 MODEL_NOISE_HALF_WIDTH = 3
 
@@ -465,9 +477,10 @@ def fit_profile(
         if global_algorithm == "starts":
             u, start_notes = _thickness_starts(u, mask, param, fm, optimise, lambda w: whole.cost(param.u_to_theta(w)))
             global_algorithm = "none"
-        u = _centred_rounds(u, mask, param, fm, optimise, global_algorithm)
+        u, _ = _centred_rounds(u, mask, param, fm, optimise, global_algorithm, whole, stages, 1, MC_ROUNDS, "")
         if mc_seeds > 1:
-            u = _seed_ensemble(u, mask, param, fm, optimise, int(mc_seeds))
+            u, fresh_chi2 = _centred_rounds(u, mask, param, fm, optimise, "none", whole, stages, int(mc_seeds),
+                                            MC_ENSEMBLE_ROUNDS, f"mean of {int(mc_seeds)} seeds, ")  # fmt: skip
             ensemble = True
     else:
         u = optimise(u, mask, global_algorithm, "", local=not windowed)
@@ -492,10 +505,9 @@ def fit_profile(
     if ensemble:
         # everything reported (the model, chi^2, the status, the Jacobian, the model's noise) from histories
         # simulated at the result itself, not from the last round's, reweighted
+        # (the rounds left fm centred on the seeds' histories simulated at the result: fresh_chi2 is theirs)
         last_chi2 = float(sum(st.cost for _, st in _deciding_stages(stages, True)))
-        _centre_seeds(fm, param.stack(theta), int(mc_seeds))
         data_only = Objective(fm, param, profile, mask, channels=tuple(sorted(touched)))
-        fresh_chi2 = data_only.cost(theta)
         end_check = {"last_round_chi2": last_chi2, "fresh_chi2": fresh_chi2}
         if fresh_chi2 > last_chi2 + 3.0 * math.sqrt(2.0 * max(data_only.n_data, 1)):
             start_notes.append(f"the last round's reweighted model gave chi^2 {last_chi2:.1f} at the result, histories "
@@ -659,11 +671,11 @@ def _thickness_starts(u, mask, param, fm, optimise, cost_of):
         if any(abs(th[k] - e[2][k]) < 1e-9 for e in ends):
             continue  # clipped onto a start already made
         us = param.theta_to_u(th)
-        layered_mc.CACHE.clear()
-        fm.predict(param.stack(th))
+        _centre_seeds(fm, param.stack(th), 1)
         with layered_mc.CACHE.pinned(STARTS_PINNED_ESS):
             v = optimise(us.copy(), mask, "none", f"{_START_TAG}{factor:g})", budget=budget)
-        layered_mc.CACHE.clear()  # the end's chi^2 on fresh histories centred there, not on the start's reweighted
+        # the end's chi^2 on fresh histories centred there, not on the start's reweighted ones
+        _centre_seeds(fm, param.stack(param.u_to_theta(v)), 1)
         ends.append((cost_of(v), v, th))
     best = min(ends, key=lambda e: e[0])
     tb = math.exp(param.u_to_theta(best[1])[k])
@@ -676,68 +688,63 @@ def _thickness_starts(u, mask, param, fm, optimise, cost_of):
     return best[1], notes
 
 
-def _centred_rounds(u, mask, param, fm, optimise, global_algorithm):
-    """The local stage of a layered Monte Carlo fit in rounds, each on histories centred at its start.
+def _centred_rounds(u, mask, param, fm, optimise, global_algorithm, whole, stages, k, max_rounds, label):
+    """Rounds of a layered Monte Carlo fit's local stage, each on histories centred at the best point so far;
+    returns (u of the best point, its fresh chi^2).
 
-    Each round simulates afresh at its starting point and optimises with those
-    histories pinned (reweighted and rescaled down to a relative effective
-    sample size of :data:`MC_PINNED_ESS`, so the objective is one smooth function
-    through the round); the next round centres them at the result.  Rounds end
-    when no coordinate moves by more than :data:`MC_ROUND_TOL` (in the fit's
-    coordinates: ln of a coefficient), or after :data:`MC_ROUNDS`.
+    Each round simulates ``k`` seeds afresh at its start (:func:`_centre_seeds`;
+    their mean is the model) and optimises with those histories pinned
+    (reweighted and rescaled down to a relative effective sample size of
+    :data:`MC_PINNED_ESS`: one smooth function through the round).  Its end is
+    then simulated afresh and kept only where its chi^2 there (``whole``: the
+    data's error bars) is below the best point's: a reweighted model is biased
+    and noisy away from its centre, and an optimiser on it finds points that
+    fresh histories do not support.  A rejected round narrows the next one's
+    trust region (halves 1 - ESS) from the best point; :data:`MC_REJECTS`
+    rejections in a row end the rounds, as does a round that moves no
+    coordinate by more than :data:`MC_ROUND_TOL` (ln of a coefficient), or
+    ``max_rounds``.  The rejected rounds' stages are tagged
+    :data:`_REJECTED_TAG` (they do not decide the status).  ``fm`` is left
+    predicting the k seeds' mean at the returned point.
     """
     from layerlux.profiles import layered_mc
 
-    settled = False
-    for k in range(MC_ROUNDS):
-        layered_mc.CACHE.clear()
-        fm.predict(param.stack(param.u_to_theta(u)))  # simulates at the round's start
-        before = param.u_to_theta(u)
-        with layered_mc.CACHE.pinned(MC_PINNED_ESS, refuse=True):
-            u = optimise(u, mask, global_algorithm if k == 0 else "none", f" (round {k + 1})",
-                         initial_step=None if k == 0 else MC_ROUND_STEP)  # fmt: skip
-        if np.max(np.abs(param.u_to_theta(u) - before)) <= MC_ROUND_TOL:
-            settled = True
+    th = param.u_to_theta
+    _centre_seeds(fm, param.stack(th(u)), k)
+    best_u, best_c, best_runs = u.copy(), whole.cost(th(u)), layered_mc.CACHE.held()
+    ess, rejected = MC_PINNED_ESS, 0
+    for r in range(max_rounds):
+        first = len(stages)
+        with layered_mc.CACHE.pinned(ess, refuse=True):
+            v = optimise(best_u.copy(), mask, global_algorithm if r == 0 else "none", f" ({label}round {r + 1})",
+                         initial_step=None if r == 0 else MC_ROUND_STEP)  # fmt: skip
+        if np.max(np.abs(th(v) - th(best_u))) <= MC_ROUND_TOL:
             break
-    if not settled:  # the reported model: histories centred at the result
-        layered_mc.CACHE.clear()
-        fm.predict(param.stack(param.u_to_theta(u)))
-    return u
-
-
-def _seed_ensemble(u, mask, param, fm, optimise, k):
-    """The last rounds of a layered Monte Carlo fit, on the mean of ``k`` independent seeds' models.
-
-    Each round simulates the k seeds' histories afresh at its start, leaves
-    ``fm`` predicting the mean of the k models (so the reported model, its
-    chi^2 and its Jacobian are the mean's) and moves ``u`` to the pinned mean's
-    optimum; rounds repeat, up to :data:`MC_ENSEMBLE_ROUNDS`, until one moves
-    no coordinate by more than :data:`MC_ROUND_TOL`.  The mean has a k-th of one
-    seed's noise variance; :func:`_seed_covariance` puts what is left of it in
-    the error bars.
-    """
-    from layerlux.profiles import layered_mc
-
-    for r in range(MC_ENSEMBLE_ROUNDS):
-        before = param.u_to_theta(u)
-        _centre_seeds(fm, param.stack(before), k)
-        with layered_mc.CACHE.pinned(MC_PINNED_ESS, refuse=True):
-            u = optimise(u, mask, "none", f" (mean of {k} seeds, round {r + 1})", initial_step=MC_ROUND_STEP)
-        if np.max(np.abs(param.u_to_theta(u) - before)) <= MC_ROUND_TOL:
+        _centre_seeds(fm, param.stack(th(v)), k)
+        c = whole.cost(th(v))
+        if c < best_c:
+            best_u, best_c, best_runs, rejected = v, c, layered_mc.CACHE.held(), 0
+            continue
+        stages[first:] = [(p + _REJECTED_TAG.format(c=c, best=best_c), st) for p, st in stages[first:]]
+        layered_mc.CACHE.hold(best_runs)  # back to the best point's histories (the same seeds: nothing re-simulated)
+        rejected += 1
+        if rejected >= MC_REJECTS:
             break
-    return u
+        ess = 1.0 - (1.0 - ess) / 2.0
+    return best_u, best_c
 
 
 def _centre_seeds(fm, stack: LayerStack, k: int) -> None:
-    """Simulate the histories of seeds 0 .. k - 1 afresh at ``stack`` (the cache cleared) and leave ``fm`` predicting
-    the mean of their models."""
+    """Simulate the histories of seeds 0 .. k - 1 afresh at ``stack`` (the cache cleared), every channel at its own
+    coefficients (:data:`CENTRE_ESS`), and leave ``fm`` predicting the mean of their models."""
     from layerlux.profiles import layered_mc
 
     layered_mc.CACHE.clear()
     try:
-        for s in range(k):
-            fm.seeds = (s,)
-            fm.predict(stack)
+        with layered_mc.CACHE.pinned(CENTRE_ESS):
+            for s in range(k):
+                fm.seeds = (s,)
+                fm.predict(stack)
     finally:
         fm.seeds = tuple(range(k))
 
@@ -817,7 +824,8 @@ def _deciding_stages(stages, rounds: bool) -> list:
     """The (part, stage) pairs whose convergence decides the status: every local stage but a start's (whose budget
     is short by design); with ``rounds`` (a layered Monte Carlo fit, whose every round starts where the one before
     ended, on histories centred there) only each part's last round, which the reported values come from."""
-    local = [(p, s) for p, s in stages if s.algorithm in LOCAL_ALGORITHMS.values() and _START_TAG not in p]
+    local = [(p, s) for p, s in stages
+             if s.algorithm in LOCAL_ALGORITHMS.values() and _START_TAG not in p and " rejected: " not in p]
     if not rounds:
         return local
     last = {}

@@ -115,6 +115,19 @@ _CACHE_GEOMETRIES = 8
 _BATCH = 16384
 #: threads a simulation's batches run on (its kernel releases the GIL)
 SIMULATION_THREADS = max(1, min(4, os.cpu_count() or 1))
+#: a reweighting (what each evaluation of a fit costs) runs over this many spans of the exits, on up to
+#: SIMULATION_THREADS threads; the spans are fixed, so the result is the same on any number of threads.  Runs
+#: of fewer exits than REWEIGH_MIN_EXITS are one span on the caller's thread (a pool's hand-off would cost more)
+REWEIGH_SPANS, REWEIGH_MIN_EXITS = 4, 20_000
+_POOL: list = []
+
+
+def _reweigh_pool() -> concurrent.futures.ThreadPoolExecutor:
+    """The threads reweightings run their spans on (made at first use; its tasks only run the compiled kernel, which
+    submits nothing, so callers on several threads share it without deadlock)."""
+    if not _POOL:
+        _POOL.append(concurrent.futures.ThreadPoolExecutor(SIMULATION_THREADS, thread_name_prefix="layerlux-reweigh"))
+    return _POOL[0]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -221,10 +234,12 @@ def _effective(idx: np.ndarray, w: np.ndarray, B: int) -> np.ndarray:
         return np.where(s2 > 0, s1 * s1 / s2, 0.0)
 
 
-@numba.njit(cache=True)
-def _reweigh_kernel(side, simple, direct, bin_index, r_mm, rho, n, length, w0, mu, sigma_s0, sigma_t0, sigma_s,
-                    sigma_t, lam, dln, n_bins, n_photons, win_lo, win_hi, win_nmin, top, s2_top, bot, s2_bot):  # fmt: skip
-    """One pass over the exits: the weight ratio at (sigma_s, sigma_t, lam), where each exit lands, the tallies.
+@numba.njit(cache=True, nogil=True)
+def _reweigh_kernel(e_lo, e_hi, side, simple, direct, bin_index, r_mm, rho, n, length, w0, mu, sigma_s0, sigma_t0,
+                    sigma_s, sigma_t, lam, dln, n_bins, n_photons, win_lo, win_hi, win_nmin, top, s2_top, bot,
+                    s2_bot):  # fmt: skip
+    """One pass over the exits e_lo <= e < e_hi: the weight ratio at (sigma_s, sigma_t, lam), where each exit
+    lands, the tallies (added to the arrays given; it holds no GIL, so spans run on threads).
 
     Fills ``top`` (B, M + K) with the mass per moment of mu (M = N_MOMENTS) and,
     in its last K columns, the mass leaving with an exit cosine in each window
@@ -235,7 +250,6 @@ def _reweigh_kernel(side, simple, direct, bin_index, r_mm, rho, n, length, w0, m
     tallied exits (the effective sample size's).  The same arithmetic as
     :meth:`Histories.ratio`, :meth:`Histories.placement` and :meth:`Histories.tallies`.
     """
-    E = side.shape[0]
     L = n.shape[1]
     K = win_lo.shape[0]
     M = top.shape[1] - K
@@ -248,7 +262,7 @@ def _reweigh_kernel(side, simple, direct, bin_index, r_mm, rho, n, length, w0, m
     sw2 = 0.0
     s0 = 0.0
     s02 = 0.0
-    for e in range(E):
+    for e in range(e_lo, e_hi):
         if simple[e]:
             continue
         lr = 0.0
@@ -452,13 +466,30 @@ class Histories:
         bot = np.zeros(B)
         s2b = np.zeros(B)
         direct = self.direct_flags(needed=bool((win[:, 2] == NO_DIRECT).any()))
-        sw, sw2, s0, s02 = _reweigh_kernel(self.side, self.simple, direct, self.bin_index, self.r_mm,
-                                           self.rho_mm, self.n,
-                                           self.length_mm, self.w0, self.mu, self.sigma_s0, self.sigma_t0,
-                                           np.asarray(sigma_s, float), np.asarray(sigma_t, float), lam, dln, B,
-                                           float(self.n_photons), np.ascontiguousarray(win[:, 0]),
-                                           np.ascontiguousarray(win[:, 1]), win[:, 2].astype(np.int64), top, s2t, bot,
-                                           s2b)  # fmt: skip
+        ss, st = np.asarray(sigma_s, float), np.asarray(sigma_t, float)
+        lo_w, hi_w, nmin_w = np.ascontiguousarray(win[:, 0]), np.ascontiguousarray(win[:, 1]), win[:, 2].astype(np.int64)
+        E = self.side.size
+        k_spans = REWEIGH_SPANS if E >= REWEIGH_MIN_EXITS else 1
+        edges = [E * k // k_spans for k in range(k_spans + 1)]
+
+        def span(k):
+            # each span tallies into arrays of its own; they are added in span order below, so the sums do not
+            # depend on how many threads ran the spans
+            out = (np.zeros_like(top), np.zeros(B), np.zeros(B), np.zeros(B))
+            sums = _reweigh_kernel(edges[k], edges[k + 1], self.side, self.simple, direct, self.bin_index, self.r_mm,
+                                   self.rho_mm, self.n, self.length_mm, self.w0, self.mu, self.sigma_s0,
+                                   self.sigma_t0, ss, st, lam, dln, B, float(self.n_photons), lo_w, hi_w, nmin_w,
+                                   *out)  # fmt: skip
+            return out, sums
+
+        parts = list(_reweigh_pool().map(span, range(k_spans))) if k_spans > 1 else [span(0)]
+        sw = sw2 = s0 = s02 = 0.0
+        for (t, a, b_, c_), (p1, p2, p3, p4) in parts:
+            top += t
+            s2t += a
+            bot += b_
+            s2b += c_
+            sw, sw2, s0, s02 = sw + p1, sw2 + p2, s0 + p3, s02 + p4
         ess = (sw * sw / sw2) / (s0 * s0 / s02) if sw2 > 0 and s02 > 0 else 0.0
         with np.errstate(invalid="ignore", divide="ignore"):
             n_top = np.where(s2t > 0, top[:, 0] ** 2 / s2t, 0.0)
@@ -536,7 +567,7 @@ def _compile() -> None:
             np.zeros(E), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros((E, 1, 2)), np.zeros(E, np.bool_),
             0)  # fmt: skip
     o = np.ones(1)
-    _reweigh_kernel(np.zeros(E, np.int8), np.zeros(E, np.bool_), np.zeros(E, np.bool_), np.zeros(E, np.int64), np.ones(E),
+    _reweigh_kernel(0, E, np.zeros(E, np.int8), np.zeros(E, np.bool_), np.zeros(E, np.bool_), np.zeros(E, np.int64), np.ones(E),
                     np.zeros((E, 1, 2)), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros(E),
                     np.ones(E), o, o, o, o, o, 0.1, 3, 1.0, np.zeros(1), o, np.ones(1, np.int64),
                     np.zeros((3, N_MOMENTS + 1)),
@@ -667,6 +698,15 @@ class _Cache:
 
     def clear(self) -> None:
         self._store.clear()
+
+    def held(self) -> dict:
+        """The runs held now (a shallow copy: runs are not copied), for :meth:`hold` to put back."""
+        return {key: list(runs) for key, runs in self._store.items()}
+
+    def hold(self, runs: dict) -> None:
+        """Hold exactly ``runs`` (from :meth:`held`), dropping the rest: a fit goes back to histories it simulated
+        before without simulating them again."""
+        self._store = OrderedDict((key, list(r)) for key, r in runs.items())
 
     @contextlib.contextmanager
     def pinned(self, min_ess: float = 0.05, refuse: bool = False):

@@ -222,6 +222,32 @@ def test_layered_exact_fit_recovers_the_thickness_and_counts_its_own_noise():
     assert [st.algorithm for _, st in res.stages] == ["LM"] * len(res.stages)
 
 
+def test_a_round_whose_end_fresh_histories_do_not_confirm_is_rejected(monkeypatch):
+    """A layered round's end is kept only where histories simulated afresh there give a lower chi^2 than the best
+    point's.  The local stage is replaced by one that jumps far from its start on its first call (as a round that
+    followed its reweighted histories' noise would) and stays put after: the fit must come back to its start (the
+    truth, whose own model made the profile), with the jump's round tagged rejected and left out of the status."""
+    import layerlux.fit.driver as drv
+    from layerlux.fit.optimize import Stage
+
+    calls = []
+
+    def jumpy(cost, u0, **kw):
+        v = np.clip(u0 + (0.15 if not calls else 0.0), 0.0, 1.0)
+        calls.append(v)
+        return v, cost(v), [Stage("LM", 1, cost(v), True, "stub")]
+
+    monkeypatch.setattr(drv, "minimise", jumpy)
+    truth = LayerStack((Layer(0.01, 3.0, 1.4, 0.4, name="coat"), Layer(0.05, 1.5, 1.4, math.inf, name="base")))
+    prof = synthetic_profile(truth, noise=0.01)
+    res = quiet_fit(prof, truth, free=["thickness", "0.sigma_s_prime:shared"], bounds={"thickness": (0.02, 5.0)},
+                    mc_seeds=1, mc_packets=50_000, global_algorithm="none")  # fmt: skip
+    rejected = [p for p, _ in res.stages if " rejected: fresh chi^2" in p]
+    assert len(rejected) == 1 and "round 1" in rejected[0], [p for p, _ in res.stages]
+    assert res.value("layers[0].thickness") == pytest.approx(0.4, rel=1e-9)
+    assert res.value("layers[0].sigma_s_prime") == pytest.approx(3.0, rel=1e-9)
+
+
 def test_seed_covariance_is_the_linear_propagation_of_the_seeds_spread():
     # a model linear in its coordinates: each seed's ln Q is the mean's moved along J by a known shift delta_j,
     # so the optimum each seed alone would give moves by delta_j exactly; the mean's covariance is then the
