@@ -101,8 +101,11 @@ MC_ROUNDS, MC_PINNED_ESS, MC_ROUND_TOL, MC_ROUND_STEP = 8, 0.3, 0.01, 0.005
 #: benchmarks/fit_layered_exact.py started at the truth (coat thickness fixed) ended at chi^2 765 for the truth's
 #: 155, each round fitting the last one's noise (rounds' reweighted chi^2 251, 375, 501, 850, 1264, ...)
 MC_REJECTS = 2
+#: the relative effective sample size down to which a round's end and the best point are compared on the same
+#: (the end's) histories; below it, each on its own fresh histories
+PAIRED_ESS = 0.5
 #: the tag of a rejected round's stages (its end's fresh chi^2 against the best point's)
-_REJECTED_TAG = " rejected: fresh chi^2 {c:.1f} >= {best:.1f}"
+_REJECTED_TAG = " rejected: fresh chi^2 {c:.1f} >= the best point's {best:.1f} on the same histories"
 #: independent Monte Carlo seeds of a layered fit (see _centred_rounds): its last rounds fit the mean of their
 #: models, and what the mean's noise moves the result by is in the error bars (_seed_covariance).  One
 #: seed's noise moves a fit far beyond its chi^2 error bars: on a coat of 0.9 transport mean free paths
@@ -696,11 +699,13 @@ def _centred_rounds(u, mask, param, fm, optimise, global_algorithm, whole, stage
     their mean is the model) and optimises with those histories pinned
     (reweighted and rescaled down to a relative effective sample size of
     :data:`MC_PINNED_ESS`: one smooth function through the round).  Its end is
-    then simulated afresh and kept only where its chi^2 there (``whole``: the
-    data's error bars) is below the best point's: a reweighted model is biased
-    and noisy away from its centre, and an optimiser on it finds points that
-    fresh histories do not support.  A rejected round narrows the next one's
-    trust region (halves 1 - ESS) from the best point; :data:`MC_REJECTS`
+    then simulated afresh and kept only where its chi^2 on those histories
+    (``whole``: the data's error bars) is below the best point's on the same
+    histories (reweighted to it): a reweighted model is biased and noisy away
+    from its centre, and an optimiser on it finds points that fresh,
+    independent histories do not support.  A rejected round narrows the next one's
+    trust region from the best point (halves 1 - ESS, and at least halfway
+    from the rejected end's ESS to 1, so that it lies outside); :data:`MC_REJECTS`
     rejections in a row end the rounds, as does a round that moves no
     coordinate by more than :data:`MC_ROUND_TOL` (ln of a coefficient), or
     ``max_rounds``.  The rejected rounds' stages are tagged
@@ -722,15 +727,26 @@ def _centred_rounds(u, mask, param, fm, optimise, global_algorithm, whole, stage
             break
         _centre_seeds(fm, param.stack(th(v)), k)
         c = whole.cost(th(v))
-        if c < best_c:
+        # the two points compared on the same fresh histories (the best point reached by reweighting them): the
+        # noise the two share cancels in the difference, which independent simulations at each point would not
+        # give (one seed's noise adds ~n bins to chi^2, with a spread of tens); where those histories reach the
+        # best point only with few effective samples (a reweighted chi^2 there was 6x the fresh one), against
+        # the best point's own fresh chi^2
+        ref = best_c
+        if layered_mc.CACHE.reach(param.stack(th(best_u))) >= PAIRED_ESS:
+            with layered_mc.CACHE.pinned(PAIRED_ESS, refuse=True):
+                ref = whole.cost(th(best_u))
+        if c < ref:
             best_u, best_c, best_runs, rejected = v, c, layered_mc.CACHE.held(), 0
             continue
-        stages[first:] = [(p + _REJECTED_TAG.format(c=c, best=best_c), st) for p, st in stages[first:]]
+        stages[first:] = [(p + _REJECTED_TAG.format(c=c, best=ref), st) for p, st in stages[first:]]
         layered_mc.CACHE.hold(best_runs)  # back to the best point's histories (the same seeds: nothing re-simulated)
         rejected += 1
         if rejected >= MC_REJECTS:
             break
-        ess = 1.0 - (1.0 - ess) / 2.0
+        # a trust region that leaves the rejected end outside it (else the round would find the same point again)
+        reached = layered_mc.CACHE.reach(param.stack(th(v)))
+        ess = max(1.0 - (1.0 - ess) / 2.0, reached + (1.0 - reached) / 2.0)
     return best_u, best_c
 
 

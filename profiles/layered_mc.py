@@ -703,6 +703,21 @@ class _Cache:
         """The runs held now (a shallow copy: runs are not copied), for :meth:`hold` to put back."""
         return {key: list(runs) for key, runs in self._store.items()}
 
+    def reach(self, stack: LayerStack) -> float:
+        """The relative effective sample size at which the runs held reach ``stack`` (its coefficients and
+        thicknesses): over the channels and the seeds held for its structure, the smallest of each one's best run
+        (1 at a centre, 0 when none is held)."""
+        struct, d = _structure(stack), _thicknesses(stack)
+        worst, found = 1.0, False
+        for key, runs in self._store.items():
+            if key[0] != struct or not runs:
+                continue
+            found = True
+            for c in range(3):
+                ss, st = _coefficients(stack, c)
+                worst = min(worst, max(h.relative_ess(h.w0 * h.ratio(ss, st, h.scale_of(d))) for h in runs))
+        return worst if found else 0.0
+
     def hold(self, runs: dict) -> None:
         """Hold exactly ``runs`` (from :meth:`held`), dropping the rest: a fit goes back to histories it simulated
         before without simulating them again."""

@@ -163,6 +163,21 @@ def test_pinned_with_refuse_keeps_the_optimiser_where_the_histories_reach():
     assert layered_mc.CACHE.simulations == n0 + 1
 
 
+def test_reach_is_the_effective_sample_size_the_reweighting_reports():
+    # CACHE.reach (what a fit's rounds narrow their trust region by) against the compiled reweighting's own ESS
+    layered_mc.CACHE.clear()
+    a = _coat_over_base(base_sa=0.35)
+    total_reflectance(a, model="exact")
+    assert layered_mc.CACHE.reach(a) == pytest.approx(1.0, abs=1e-12)
+    n0 = layered_mc.CACHE.simulations
+    for near in (_coat_over_base(base_sa=0.45), _coat_over_base(base_sa=0.3, coat_ssp=1.2, d=0.45)):
+        with layered_mc.CACHE.pinned(0.0):
+            ess = min(layered_mc.CACHE.tallies(near, c, layered_mc.DEFAULT_PACKETS, 0)[-1] for c in range(3))
+        assert 0.05 < ess < 0.999 and layered_mc.CACHE.reach(near) == pytest.approx(ess, rel=1e-9)
+    assert layered_mc.CACHE.simulations == n0
+    assert layered_mc.CACHE.reach(LayerStack((Layer(0.1, 1.0, 1.4, math.inf),))) == 0.0  # nothing held for it
+
+
 def test_what_serves_what():
     translucent = LayerStack((Layer(0.01, 1.0, 1.4, 0.5), Layer(0.0, 1.0, 1.3, math.inf)))
     assert models_used(translucent)[0][0].startswith("diffusion (a semi-infinite bottom layer without absorption")
@@ -176,8 +191,12 @@ def test_what_serves_what():
         layered_mc.simulate_histories(_coat_over_base(), 0, 10)
 
 
-def test_the_compiled_reweighting_is_the_reference_arithmetic():
-    """Histories.reweighed (one compiled pass) against ratio / placement / tallies / relative_ess in numpy."""
+@pytest.mark.parametrize("spans", [False, True])
+def test_the_compiled_reweighting_is_the_reference_arithmetic(spans, monkeypatch):
+    """Histories.reweighed (one compiled pass, or its spans on threads) against ratio / placement / tallies /
+    relative_ess in numpy."""
+    if spans:  # these 2e4-packet histories are below the size at which the exits are split into spans
+        monkeypatch.setattr(layered_mc, "REWEIGH_MIN_EXITS", 1)
     stack = _coat_over_base(d=0.3)
     h = layered_mc.simulate_histories(stack, 0, 20_000, seed=2)
     mu_lo = math.cos(math.radians(15.0))
