@@ -105,7 +105,8 @@ MC_REJECTS = 2
 #: (the end's) histories; below it, each on its own fresh histories
 PAIRED_ESS = 0.5
 #: the tag of a rejected round's stages (its end's fresh chi^2 against the best point's)
-_REJECTED_TAG = " rejected: fresh chi^2 {c:.1f} >= the best point's {best:.1f} on the same histories"
+_REJECTED_MARK = " rejected: "
+_REJECTED_TAG = _REJECTED_MARK + "fresh chi^2 {c:.1f} >= the best point's {best:.1f} on the same histories"
 #: independent Monte Carlo seeds of a layered fit (see _centred_rounds): its last rounds fit the mean of their
 #: models, and what the mean's noise moves the result by is in the error bars (_seed_covariance).  One
 #: seed's noise moves a fit far beyond its chi^2 error bars: on a coat of 0.9 transport mean free paths
@@ -485,6 +486,7 @@ def fit_profile(
             u, fresh_chi2 = _centred_rounds(u, mask, param, fm, optimise, "none", whole, stages, int(mc_seeds),
                                             MC_ENSEMBLE_ROUNDS, f"mean of {int(mc_seeds)} seeds, ")  # fmt: skip
             ensemble = True
+            rounds_end = (u.copy(), mask.copy())
     else:
         u = optimise(u, mask, global_algorithm, "", local=not windowed)
     if r_min_mfp:
@@ -508,9 +510,13 @@ def fit_profile(
     if ensemble:
         # everything reported (the model, chi^2, the status, the Jacobian, the model's noise) from histories
         # simulated at the result itself, not from the last round's, reweighted
-        # (the rounds left fm centred on the seeds' histories simulated at the result: fresh_chi2 is theirs)
+        # (the rounds left fm centred on the seeds' histories simulated at their result, whose chi^2 fresh_chi2
+        # is; a window settled after them (r_min_mfp) moves the point or the bins: simulate and count again)
         last_chi2 = float(sum(st.cost for _, st in _deciding_stages(stages, True)))
         data_only = Objective(fm, param, profile, mask, channels=tuple(sorted(touched)))
+        if not (np.array_equal(u, rounds_end[0]) and np.array_equal(mask, rounds_end[1])):
+            _centre_seeds(fm, param.stack(theta), int(mc_seeds))
+            fresh_chi2 = data_only.cost(theta)
         end_check = {"last_round_chi2": last_chi2, "fresh_chi2": fresh_chi2}
         if fresh_chi2 > last_chi2 + 3.0 * math.sqrt(2.0 * max(data_only.n_data, 1)):
             start_notes.append(f"the last round's reweighted model gave chi^2 {last_chi2:.1f} at the result, histories "
@@ -841,7 +847,7 @@ def _deciding_stages(stages, rounds: bool) -> list:
     is short by design); with ``rounds`` (a layered Monte Carlo fit, whose every round starts where the one before
     ended, on histories centred there) only each part's last round, which the reported values come from."""
     local = [(p, s) for p, s in stages
-             if s.algorithm in LOCAL_ALGORITHMS.values() and _START_TAG not in p and " rejected: " not in p]
+             if s.algorithm in LOCAL_ALGORITHMS.values() and _START_TAG not in p and _REJECTED_MARK not in p]
     if not rounds:
         return local
     last = {}

@@ -83,6 +83,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import functools
 import math
 import os
 import time
@@ -119,15 +120,13 @@ SIMULATION_THREADS = max(1, min(4, os.cpu_count() or 1))
 #: SIMULATION_THREADS threads; the spans are fixed, so the result is the same on any number of threads.  Runs
 #: of fewer exits than REWEIGH_MIN_EXITS are one span on the caller's thread (a pool's hand-off would cost more)
 REWEIGH_SPANS, REWEIGH_MIN_EXITS = 4, 20_000
-_POOL: list = []
 
 
+@functools.lru_cache(maxsize=None)
 def _reweigh_pool() -> concurrent.futures.ThreadPoolExecutor:
     """The threads reweightings run their spans on (made at first use; its tasks only run the compiled kernel, which
     submits nothing, so callers on several threads share it without deadlock)."""
-    if not _POOL:
-        _POOL.append(concurrent.futures.ThreadPoolExecutor(SIMULATION_THREADS, thread_name_prefix="layerlux-reweigh"))
-    return _POOL[0]
+    return concurrent.futures.ThreadPoolExecutor(SIMULATION_THREADS, thread_name_prefix="layerlux-reweigh")
 
 
 @numba.njit(cache=True, nogil=True)
