@@ -63,9 +63,22 @@ What is tallied and what is closed form:
 * every other scattered exit is binned in log r (:data:`PER_DECADE` bins a
   decade) with the moments mu_o^0 .. mu_o^3 of its exit cosine in air; the
   profile follows from the bins as for the tables (each bin's annulus mean
-  corrected to its centre, a cubic in log r); the radiance towards a camera
-  is the mass of the exits inside the camera's window of directions
-  (:func:`camera_window`) over the flux, smoothed along r;
+  corrected to its centre, a cubic in log r); the radiance towards an oblique
+  camera, or averaged over a cone, is the mass of the exits inside the
+  camera's window of directions (:func:`camera_window`) over the flux,
+  smoothed along r;
+* the radiance towards a camera on the normal is a collision estimator (a
+  "next-event" estimate): every event after the first may leave a record of
+  the radiance it sends straight up, w p_HG(up) exp(-tau_up) T / eta^2 (the
+  HG phase function towards the normal, the optical depth straight up to the
+  top face, the faces' normal Fresnel transmittances and the n^2 law of
+  radiance), drawn with a probability proportional to that value so that
+  records carry equal radiance (:func:`_record`).  A record keeps the
+  history's events, path lengths (with the vertical path added) and
+  displacements, so it is reweighted and rescaled exactly like an exit.
+  It scores the radiance exactly on the normal at every event that can send
+  light there, where a window of exits counted the few that happened to leave
+  within 20 degrees of it;
 * light that leaves without scattering (a Fresnel echo of an internal
   interface, the ballistic transmission) is specular, a delta in position and
   direction, and is not in the profiles (as the top face's own specular
@@ -120,6 +133,12 @@ SIMULATION_THREADS = max(1, min(4, os.cpu_count() or 1))
 #: SIMULATION_THREADS threads; the spans are fixed, so the result is the same on any number of threads.  Runs
 #: of fewer exits than REWEIGH_MIN_EXITS are one span on the caller's thread (a pool's hand-off would cost more)
 REWEIGH_SPANS, REWEIGH_MIN_EXITS = 4, 20_000
+#: the collision estimator towards the normal (:func:`_record`): records are drawn with probability
+#: min(1, UP_RATE 4 pi p_HG exp(-tau_up)), so that each carries about w / (4 pi UP_RATE) of radiance (about one
+#: record per packet on a bright half-space); UP_ROOM records per packet are allocated first (a batch that needs
+#: more runs again with twice the room); events more than UP_TAU_MAX optical depths below the top face send
+#: nothing worth a record (exp(-40) = 4e-18)
+UP_RATE, UP_ROOM, UP_TAU_MAX = 0.25, 2.0, 40.0
 
 
 @functools.lru_cache(maxsize=None)
@@ -131,17 +150,31 @@ def _reweigh_pool() -> concurrent.futures.ThreadPoolExecutor:
 
 @numba.njit(cache=True, nogil=True)
 def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_threshold, survival,
-            side, r_out, mu_out, w_out, n_out, len_out, rho_out, simple, start):  # fmt: skip
-    """Follow packets of one channel and record every scattered exit from index ``start``; returns the new end.
+            side, r_out, mu_out, w_out, n_out, len_out, rho_out, simple, start,
+            rng_up, up_rate, tau_above, up_factor, up_r, up_w, up_n, up_len, up_rho, up_start):  # fmt: skip
+    """Follow packets of one channel and record every scattered exit from index ``start``, and the collision
+    estimator's records towards the normal from index ``up_start``; returns (exit end, record end, overflowed).
 
     Same rules as :func:`layerlux.profiles.montecarlo._transport_batch`.  Per
     exit: side (0 top, 1 bottom), radius, exit cosine in air, weight, events,
     path length and lateral displacement (x, y) per layer, and whether it is a
     simple single (one event, in the top layer, no interface met before leaving
     through the top).  Unscattered exits are not recorded.
+
+    The records towards the normal (:attr:`Histories.normal`): at every event after the first, with
+    probability p = min(1, up_rate 4 pi p_HG(up) exp(-tau_up)) (drawn from
+    ``rng_up``, so that the histories themselves do not depend on it), a record
+    of the radiance that event sends straight up and out, w p_HG exp(-tau_up)
+    up_factor[layer] / p, with the history's events, path lengths (the vertical
+    path to the top face added) and displacements so far.  A batch whose records
+    would pass the arrays' end records no more and reports it (the caller runs
+    it again with room: the same seeds give the same histories).
     """
     n_layers = z_top.shape[0]
     k = start
+    k_up = up_start
+    cap_up = up_r.shape[0]
+    overflow = False
     n_ev = np.zeros(n_layers, np.int64)
     path = np.zeros(n_layers)
     dxy = np.zeros((n_layers, 2))
@@ -208,6 +241,32 @@ def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_th
             w -= w * mu_a[layer] / mt
             n_ev[layer] += 1
             total += 1
+            if up_rate > 0.0 and total >= 2:
+                # the optical depth straight up to the top face: UP_TAU_MAX leaves out records worth < 1e-17
+                t_up = mt * (z - z_top[layer]) + tau_above[layer]
+                if t_up < UP_TAU_MAX:
+                    gl = g[layer]
+                    den = 1.0 + gl * gl + 2.0 * gl * uz  # cos(incoming, up) = -uz
+                    p_hg = (1.0 - gl * gl) / (4.0 * math.pi * den * math.sqrt(den))
+                    att = math.exp(-t_up)
+                    keep = up_rate * 4.0 * math.pi * p_hg * att
+                    if keep >= 1.0 or rng_up.random() < keep:
+                        if k_up >= cap_up:
+                            overflow = True
+                        else:
+                            up_r[k_up] = math.sqrt(x * x + y * y)
+                            up_w[k_up] = w * p_hg * att * up_factor[layer] / min(keep, 1.0)
+                            for i in range(n_layers):
+                                up_n[k_up, i] = n_ev[i]
+                                up_rho[k_up, i, 0] = dxy[i, 0]
+                                up_rho[k_up, i, 1] = dxy[i, 1]
+                                if i < layer:
+                                    up_len[k_up, i] = path[i] + (z_bot[i] - z_top[i])
+                                elif i == layer:
+                                    up_len[k_up, i] = path[i] + (z - z_top[i])
+                                else:
+                                    up_len[k_up, i] = path[i]
+                            k_up += 1
             xi = rng.random()
             psi = 2.0 * math.pi * rng.random()
             ux, uy, uz = hg_scatter(ux, uy, uz, g[layer], xi, psi)
@@ -216,7 +275,7 @@ def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_th
                     w /= survival
                 else:
                     break
-    return k
+    return k, k_up, overflow
 
 
 #: effective exits (at the run's own coefficients) below which a bin counts as empty: a bin whose few exits carry
@@ -376,11 +435,17 @@ class Histories:
     #: the way in or out (:func:`_direct_singles`); an oblique camera's window leaves them to the closed form of
     #: :mod:`layerlux.profiles.layered_single`
     direct: np.ndarray | None = None
+    #: the collision estimator's records towards the normal (:func:`_record`) as histories of their own: each
+    #: "exit" a record of the radiance one event sends straight up and out (weight in radiance units, mu 1), with
+    #: the events, path lengths and displacements that reweight and rescale it like an exit
+    normal: "Histories | None" = None
 
     def window_presence(self, window) -> np.ndarray:
         """(B,) bool: the bins in which the run itself has at least :data:`MIN_BIN_COUNT` effective exits inside
         ``window`` (:func:`camera_window`; computed once per window)."""
         key = (float(window[0]), float(window[1]), int(window[2]) if len(window) > 2 else 1)
+        if key[2] == NORMAL_RECORDS:
+            return self.normal_records().count_top0 >= MIN_BIN_COUNT
         if key not in self.window_bins0:
             sel = (self.side == 0) & ~self.simple & (self.mu >= key[0]) & (self.mu <= key[1])
             if key[2] > 1:
@@ -389,6 +454,12 @@ class Histories:
                 sel &= ~self.direct_flags()
             self.window_bins0[key] = _effective(self.bin_index[sel], self.w0[sel], self.r_edges_mm.size - 1) >= MIN_BIN_COUNT
         return self.window_bins0[key]
+
+    def normal_records(self) -> "Histories":
+        """:attr:`normal`, or ValueError for histories made without it (not by :func:`simulate_histories`)."""
+        if self.normal is None:
+            raise ValueError("these histories carry no records towards the normal: make them with simulate_histories")
+        return self.normal
 
     def direct_flags(self, needed: bool = True) -> np.ndarray:
         """(E,) bool: :attr:`direct`; histories made without it (not by :func:`simulate_histories`) have none to
@@ -455,9 +526,23 @@ class Histories:
         compiled pass (what a fit evaluation costs).  ``windows``: (mu_lo, mu_hi) ranges of the exit cosine in air
         whose masses are tallied as extra columns of ``top`` after the N_MOMENTS moments, or (mu_lo, mu_hi, n_min):
         only exits after at least n_min scatterings in all, every scattered exit but the direct singles for n_min
-        :data:`NO_DIRECT` (:func:`camera_window`)."""
+        :data:`NO_DIRECT` (:func:`camera_window`); a window with n_min :data:`NORMAL_RECORDS` is the column of
+        the records towards the normal (:attr:`normal`: their radiance in air, summed per bin)."""
+        windows = [tuple(w) + (1,) * (3 - len(w)) for w in windows]
+        if any(w[2] == NORMAL_RECORDS for w in windows):
+            own = [w for w in windows if w[2] != NORMAL_RECORDS]
+            top, bot, n_top, n_bot, ess = self.reweighed(sigma_s, sigma_t, scale, own)
+            up = self.normal_records().reweighed(sigma_s, sigma_t, scale)[0][:, 0]
+            cols, k = [top[:, :N_MOMENTS]], N_MOMENTS
+            for w in windows:
+                if w[2] == NORMAL_RECORDS:
+                    cols.append(up[:, None])
+                else:
+                    cols.append(top[:, k:k + 1])
+                    k += 1
+            return np.concatenate(cols, axis=1), bot, n_top, n_bot, ess
         B = self.r_edges_mm.size - 1
-        win = np.array([tuple(w) + (1,) * (3 - len(w)) for w in windows], float).reshape(-1, 3)
+        win = np.array(windows, float).reshape(-1, 3)
         lam = np.ones(self.sigma_s0.size) if scale is None else np.asarray(scale, float)
         dln = math.log(self.r_edges_mm[2] / self.r_edges_mm[1])
         top = np.zeros((B, N_MOMENTS + win.shape[0]))
@@ -564,7 +649,8 @@ def _compile() -> None:
     _record(np.random.default_rng(0), 1, np.zeros(1), np.ones(1), np.ones(1), np.full(1, 2.0), np.zeros(1),
             np.array([1.0, 1.4, 1.0]), 0.97, 1e-4, 0.1, np.zeros(E, np.int8), np.zeros(E), np.zeros(E),
             np.zeros(E), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros((E, 1, 2)), np.zeros(E, np.bool_),
-            0)  # fmt: skip
+            0, np.random.default_rng(1), UP_RATE, np.zeros(1), np.ones(1), np.zeros(E), np.zeros(E),
+            np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros((E, 1, 2)), 0)  # fmt: skip
     o = np.ones(1)
     _reweigh_kernel(0, E, np.zeros(E, np.int8), np.zeros(E, np.bool_), np.zeros(E, np.bool_), np.zeros(E, np.int64), np.ones(E),
                     np.zeros((E, 1, 2)), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros(E),
@@ -612,38 +698,68 @@ def simulate_histories(stack: LayerStack, channel: int, n_photons: int = DEFAULT
     ln = np.zeros((N, L))
     rho = np.zeros((N, L, 2))
     simple = np.zeros(N, np.bool_)
+    # the collision estimator towards the normal: per layer the optical depth of the layers above, and what carries
+    # a radiance inside the layer out into air along the normal: the normal Fresnel transmittances of the faces
+    # above, and 1 / eta^2 (the radiance's n^2 law)
+    thick = np.array([layer.thickness for layer in layers])
+    tau_above = np.concatenate([[0.0], np.cumsum((st * thick)[:-1])]) if L > 1 else np.zeros(1)
+    t_face = 1.0 - ((n_index[:-2] - n_index[1:-1]) / (n_index[:-2] + n_index[1:-1])) ** 2  # face above layer i
+    up_factor = np.cumprod(t_face) / n_index[1:-1] ** 2
     t0 = time.perf_counter()
     starts = list(range(0, N, _BATCH))
 
-    def batch(b: int) -> int:
+    def batch(b: int):
         # each batch writes its exits from its first packet's slot (a packet leaves at most once): batches are
-        # independent, so they run on threads (the kernel holds no GIL) and the result does not depend on how many
+        # independent, so they run on threads (the kernel holds no GIL) and the result does not depend on how many.
+        # Its records towards the normal go to arrays of its own, run again with more room if they fill
         nb = min(_BATCH, N - starts[b])
-        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(channel, b)))
-        return _record(rng, nb, z_top, z_bot, sa, st, g, n_index, w_launch, 1e-4, 0.1,
-                       side, r, mu, w, n, ln, rho, simple, starts[b])  # fmt: skip
+        cap = max(1024, int(UP_ROOM * nb))
+        while True:
+            rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(channel, b)))
+            rng_up = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(channel, b, 1)))
+            up = (np.zeros(cap), np.zeros(cap), np.zeros((cap, L), np.int32), np.zeros((cap, L)),
+                  np.zeros((cap, L, 2)))  # fmt: skip
+            end, end_up, full = _record(rng, nb, z_top, z_bot, sa, st, g, n_index, w_launch, 1e-4, 0.1,
+                                        side, r, mu, w, n, ln, rho, simple, starts[b],
+                                        rng_up, UP_RATE, tau_above, up_factor, *up, 0)  # fmt: skip
+            if not full:
+                return end, tuple(a[:end_up] for a in up)
+            cap *= 2
 
     ends = [0] * len(starts)
+    ups: list = [None] * len(starts)
     workers = max(1, min(SIMULATION_THREADS, len(starts)))
     with concurrent.futures.ThreadPoolExecutor(workers) as pool:
         futures = {pool.submit(batch, b): b for b in range(len(starts))}
         done = 0
         for fut in concurrent.futures.as_completed(futures):
             b = futures[fut]
-            ends[b] = fut.result()
+            ends[b], ups[b] = fut.result()
             done += min(_BATCH, N - starts[b])
             if progress is not None:
                 progress(done / N)
     keep = np.concatenate([np.arange(a, e) for a, e in zip(starts, ends)])
     edges = _radial_edges(stack)
-    r = r[keep]
-    idx = np.searchsorted(edges, r, side="right") - 1
-    idx = np.clip(idx, 0, edges.size - 2)
-    mu = mu[keep]
-    mom = np.stack([mu**j for j in range(N_MOMENTS)], axis=1)
-    h = Histories(_structure(stack), ss, st, _thicknesses(stack), N, w_launch, side[keep], r, mu, w[keep], n[keep],
-                  ln[keep], rho[keep], simple[keep], edges, idx, mom, time.perf_counter() - t0, int(seed))  # fmt: skip
+    elapsed = time.perf_counter() - t0
+    h = _histories(stack, ss, st, N, w_launch, edges, side[keep], r[keep], mu[keep], w[keep], n[keep], ln[keep],
+                   rho[keep], simple[keep], elapsed, seed)  # fmt: skip
     object.__setattr__(h, "direct", _direct_singles(stack, h))
+    u_r, u_w, u_n, u_len, u_rho = (np.concatenate([u[j] for u in ups]) for j in range(5))
+    E_up = u_r.size
+    up = _histories(stack, ss, st, N, w_launch, edges, np.zeros(E_up, np.int8), u_r, np.ones(E_up), u_w, u_n, u_len,
+                    u_rho, np.zeros(E_up, np.bool_), elapsed, seed)  # fmt: skip
+    object.__setattr__(up, "direct", np.zeros(E_up, np.bool_))
+    object.__setattr__(h, "normal", up)
+    return h
+
+
+def _histories(stack, ss, st, N, w_launch, edges, side, r, mu, w, n, ln, rho, simple, elapsed, seed) -> Histories:
+    """A :class:`Histories` of the exits (or records) given, binned on ``edges``, with its effective counts."""
+    idx = np.clip(np.searchsorted(edges, r, side="right") - 1, 0, edges.size - 2)
+    mom = np.stack([mu**j for j in range(N_MOMENTS)], axis=1)
+    h = Histories(_structure(stack), ss, st, _thicknesses(stack), N, w_launch, side, r, mu, w, n, ln, rho, simple,
+                  edges, idx, mom, elapsed, int(seed))  # fmt: skip
+    object.__setattr__(h, "direct", np.zeros(side.size, np.bool_))
     _, _, n_top0, n_bot0, _ = h.reweighed(ss, st)
     object.__setattr__(h, "count_top0", n_top0)
     object.__setattr__(h, "count_bot0", n_bot0)
@@ -1064,9 +1180,14 @@ def profiles(stack: LayerStack, r_mm: np.ndarray, *, what: str, view_deg: float 
         elif what == "R":
             out[c] = _bins_to_values(top[:, 0], h.r_edges_mm, r, n_top) / h.w_launch
         else:
-            lo, hi = windows[0][:2]
-            # pi L averaged over the window with the weight cos(theta) dOmega: mass / (area pi (sin^2 hi - sin^2 lo)) x pi
-            projected = np.where(h.window_presence(windows[0]), top[:, N_MOMENTS], 0.0) / (hi * hi - lo * lo)
+            lo, hi, n_min = windows[0]
+            if n_min == NORMAL_RECORDS:
+                # the records carry L in air; their sum per bin over its area, times pi, is Q
+                projected = np.where(h.window_presence(windows[0]), top[:, N_MOMENTS], 0.0) * math.pi
+            else:
+                # pi L averaged over the window with the weight cos(theta) dOmega: mass / (area pi (sin^2 hi -
+                # sin^2 lo)) x pi
+                projected = np.where(h.window_presence(windows[0]), top[:, N_MOMENTS], 0.0) / (hi * hi - lo * lo)
             out[c] = _bins_to_values(_smoothed_factor(top, None, n_top, projected), h.r_edges_mm, r, n_top,
                                      fill_gaps=True)  # fmt: skip
     return out
@@ -1074,22 +1195,24 @@ def profiles(stack: LayerStack, r_mm: np.ndarray, *, what: str, view_deg: float 
 
 #: half-width (degrees, in air) of the exit directions tallied for a camera at one view angle
 VIEW_WINDOW_DEG = 12.0
-#: the same for the camera on the normal, whose window holds multiple scattering only: the cone [0, 20] degrees
-#: holds 12% of the exits (the +-12 degree cone 4%), and on five half-spaces split into a coat over themselves
-#: (3 seeds of 3e5 packets, 0.1 mfp to the 1e4 fall-off, against the tables) it takes the error from median
-#: 3.28% / 95th percentile 9.1% to 2.31% / 7.0%, with no bias beyond the noise at 1.5e6 packets
-NORMAL_WINDOW_DEG = 20.0
-
-
 #: camera_window's n_min for "every scattered exit but the direct singles"
 NO_DIRECT = 0
+#: camera_window's n_min for the camera on the normal: not a window of exits but the collision estimator's records
+#: (:attr:`Histories.normal`)
+NORMAL_RECORDS = -1
 
 
 def camera_window(view_deg: float, cone_deg: float = 0.0) -> tuple[float, float, int]:
-    """The exit cosines (in air) tallied for a camera: the cone [0, cone_deg], view_deg +- VIEW_WINDOW_DEG, or for
-    the camera on the normal the cone [0, NORMAL_WINDOW_DEG]; and which scattered exits it holds: n_min 2 (multiple
-    scattering only) for the camera on the normal, 1 (all) for a cone, :data:`NO_DIRECT` (all but the direct
-    singles of every layer, :mod:`layerlux.profiles.layered_single`) for an oblique camera.
+    """The exit cosines (in air) tallied for a camera: the cone [0, cone_deg] or view_deg +- VIEW_WINDOW_DEG, and
+    which scattered exits it holds: 1 (all) for a cone, :data:`NO_DIRECT` (all but the direct singles of every
+    layer, :mod:`layerlux.profiles.layered_single`) for an oblique camera; for the camera on the normal
+    :data:`NORMAL_RECORDS`: no window, the collision estimator's records (:attr:`Histories.normal`).
+
+    On the normal a window of exits was the noisiest estimate (the cone [0, 20] degrees holds 12% of the exits,
+    and it had to be that wide: on five half-spaces split into a coat over themselves, 3 seeds of 3e5 packets,
+    median 2.1%, 95th percentile 8.0% against the tables).  The collision estimator scores the radiance every
+    event after the first sends straight up and out, exactly on the normal (the events on the beam's axis, its
+    first, leave towards the normal only from r = 0 and are the closed forms' part).
 
     The radiance towards the camera is the exits' mass in that window (no
     angular model): rebuilding it from the four moments (measured with their
@@ -1102,11 +1225,7 @@ def camera_window(view_deg: float, cone_deg: float = 0.0) -> tuple[float, float,
     if cone_deg > 0:
         return math.cos(math.radians(cone_deg)), 1.0, 1
     if view_deg == 0:
-        # a camera on the normal sees no single scattering off the beam's axis (a beam along the normal scattered
-        # once leaves towards the normal only from r = 0), though a window around it holds that of the deeper
-        # layers (below the top layer's closed form): at 8-16 degrees from 0.1-0.2 mm for a base 1 mm down, which
-        # made a half-space split into a 1 mm coat over itself read 1.2-1.4x the tables there
-        return math.cos(math.radians(NORMAL_WINDOW_DEG)), 1.0, 2
+        return 1.0, 1.0, NORMAL_RECORDS
     lo = math.radians(min(view_deg + VIEW_WINDOW_DEG, 89.9))
     hi = math.radians(max(view_deg - VIEW_WINDOW_DEG, 0.0))
     # the direct singles of every layer are a line in r per exit direction, which a window +- 12 degrees wide

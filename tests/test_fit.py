@@ -33,16 +33,18 @@ def _bins(r_max=12.0, pitch=0.05):
 
 
 def synthetic_profile(stack, *, noise=0.005, floor=1e-6, seed=RNG_SEED, beam_radius=0.15, absolute=True, factor=1.0,
-                      model="auto"):  # fmt: skip
+                      model="auto", mc_seeds=None):  # fmt: skip
     """A RadialProfile predicted by the forward model (default: the fit's own), with seeded Gaussian noise.
 
     ``noise``: relative error of each bin; ``floor``: an absolute error of that
-    fraction of the channel's peak (a camera's dynamic range).
+    fraction of the channel's peak (a camera's dynamic range); ``mc_seeds``: a layered stack's model is the mean
+    of these seeds' Monte Carlo models (default seed 0 alone).
     """
     lo, hi = _bins()
     br = np.linspace(0.01, 0.6, 60)
     beam = np.tile(2 / (np.pi * beam_radius**2) * np.exp(-2 * br**2 / beam_radius**2), (3, 1))
     fm = ForwardModel(lo, hi, beam_r_mm=br, beam=beam, r_min_mm=2e-4, layer_model="diffusion", model=model)
+    fm.seeds = None if mc_seeds is None else tuple(mc_seeds)
     M = fm.predict(stack) * factor
     err = noise * M + floor * M.max(axis=1, keepdims=True)
     rng = np.random.default_rng(seed)
@@ -193,12 +195,12 @@ def test_layer_thickness_over_a_known_substrate():
 def test_layered_exact_fit_recovers_the_thickness_and_counts_its_own_noise():
     """The default (exact) model of a coat over a base: its Monte Carlo noise is measured and in the error bars.
 
-    The profile is the layered model's own at the truth (seed 0); the fit reaches other thicknesses from
+    The profile is the layered model's own at the truth (four seeds); the fit reaches other thicknesses from
     histories centred elsewhere (its start, 1 mm), another noise realisation, and ends on the mean of
     two seeds' models, so the thickness comes back within the model's noise, not exactly, and the error
     bar says so."""
     truth = LayerStack((Layer([0.01, 0.01, 0.01], [3.0, 3.0, 3.0], 1.4, 0.4, name="coat"), preset_layer("skin1").replace(eta=1.4)))
-    prof = synthetic_profile(truth, noise=0.01)
+    prof = synthetic_profile(truth, noise=0.01, mc_seeds=(50, 51, 52, 53))
     tmpl = LayerStack((Layer(0.01, 3.0, 1.4, 1.0, name="coat"), truth.layers[1]))
     res = quiet_fit(prof, tmpl, free=["thickness", "0.sigma_s_prime:shared"], bounds={"thickness": (0.02, 5.0)},
                     mc_seeds=2, global_algorithm="none")  # short: two seeds (default MC_SEEDS), no starts (tested below)
@@ -218,7 +220,12 @@ def test_layered_exact_fit_recovers_the_thickness_and_counts_its_own_noise():
     # measured reduced chi^2 0.8-1.5 (it would be ~3 with the profile's 1% alone)
     assert res.reduced_chi2 < 2.0, res.message
     d, s = res.value("layers[0].thickness"), res.error("layers[0].thickness")
-    assert d == pytest.approx(0.4, rel=0.05) and abs(d - 0.4) <= 4.0 * s
+    # the profile itself carries model noise, which no fit can know of: it is the mean of four other seeds' models,
+    # whose noise moves the thickness by 1 / sqrt(2) of what the mean of the fit's two seeds does.  (Made from
+    # seed 0 alone, one model's noise, the fit gave 0.4066 +- 0.0011, 6 sigma off, its 2-seed estimate of the
+    # model's share 0.0004; from these four seeds 0.4012 +- 0.0023, share 0.0021.)
+    data_model = noise["layers[0].thickness"] * d / math.sqrt(2.0)
+    assert d == pytest.approx(0.4, rel=0.05) and abs(d - 0.4) <= 4.0 * math.hypot(s, data_model)
     assert [st.algorithm for _, st in res.stages] == ["LM"] * len(res.stages)
 
 

@@ -287,5 +287,40 @@ def test_normal_camera_sees_no_single_scattering_of_deeper_layers():
     layered_mc.CACHE.clear()
     ratio = radiance(split, r, model="exact", seed=3)[0] / radiance(LayerStack((base,)), r, model="exact")[0]
     assert abs(np.mean(ratio) - 1.0) < 0.10, ratio
-    assert layered_mc.camera_window(0.0)[2] == 2 and layered_mc.camera_window(30.0)[2] == layered_mc.NO_DIRECT
+    assert layered_mc.camera_window(0.0)[2] == layered_mc.NORMAL_RECORDS
+    assert layered_mc.camera_window(30.0)[2] == layered_mc.NO_DIRECT
     assert layered_mc.camera_window(0.0, cone_deg=10.0)[2] == 1  # a cone is an angle bin: it holds singles
+
+
+@pytest.mark.parametrize("albedo", [0.9, 0.99])
+def test_the_records_towards_the_normal_hold_chandrasekhars_multiple_scattering(albedo):
+    """The collision estimator's records (Histories.normal) against an analytic identity: for an index-matched,
+    isotropically scattering half-space under a normal beam, pi times the radiance leaving along the normal,
+    integrated over the surface, is a H(1)^2 / 8 (Chandrasekhar 1950, the bidirectional reflection of a
+    semi-infinite atmosphere at mu = mu0 = 1), of which a / 8 is single scattering; the records hold the rest.
+    The half-space is split into a coat over itself, so the vertical path to the surface crosses a face; the
+    records are then reweighted to another albedo and the coat rescaled (still a half-space: the same total).
+    Tolerance 2.5%: 4 seeds of 1e5 packets were within 1.1% of the identity (the records of one packet are
+    correlated, so their standard error is estimated from seeds, not from the records)."""
+    from test_exact import _h_function
+
+    def identity(a):
+        return a * (_h_function(a, 1.0)[0] ** 2 - 1.0) / 8.0
+
+    def pi_total(h, stack, scale=None):
+        ss, st = layered_mc._coefficients(stack, 0)
+        return math.pi * h.normal.reweighed(ss, st, scale)[0][:, 0].sum()
+
+    def half_space(a, coat=0.5):
+        layer = Layer((1.0 - albedo) / albedo if a is None else (1.0 - a) / a, 1.0, 1.0, math.inf)
+        return LayerStack((layer.replace(thickness=coat), layer))
+
+    stack = half_space(None)
+    h = layered_mc.simulate_histories(stack, 0, 100_000, seed=1)
+    assert pi_total(h, stack) == pytest.approx(identity(albedo), rel=0.025)
+    other = albedo + 0.5 * (1.0 - albedo)
+    assert pi_total(h, half_space(other)) == pytest.approx(identity(other), rel=0.025)
+    assert pi_total(h, stack, np.array([2.0, 1.0])) == pytest.approx(identity(albedo), rel=0.025)
+    # every record is off the beam's axis (the first event, on it, is the closed forms' part) and carries a
+    # finite positive weight; and the profile on the normal is built from them
+    assert np.all(h.normal.r_mm > 0) and np.all(np.isfinite(h.normal.w0)) and np.all(h.normal.w0 > 0)
