@@ -28,7 +28,11 @@ in n and in six angular moments (mu_o^0 .. mu_o^5) of the exit cosine in air.  F
    moments (:data:`RADIANCE_MOMENTS`) as T(mu_i) times a cubic in the internal
    cosine mu_i (:func:`radiance_basis`: the Fresnel transmittance out, which
    plain powers of mu_o cannot follow), its shape smoothed along the radius
-   (:data:`ANGLE_SMOOTHING`) while the flux keeps the tallied value;
+   (:data:`ANGLE_SMOOTHING`) while the flux keeps the tallied value; towards
+   a camera on the normal (view 0 exactly) the tables hold the radiance
+   itself, tallied by a collision estimator (``U``: every event after the
+   first scores the radiance it sends straight up and out), which the
+   moments cannot pin near the beam, where the exit light is peaked;
 4. index and g between the table's nodes: Lagrange interpolation of log Q at
    equal reduced albedo a' = sigma_s' / sigma_t' and reduced radius
    r sigma_t' (where the similarity relation makes the profiles nearly
@@ -79,6 +83,11 @@ _EMPTY = 1e-300
 RADIANCE_MOMENTS = 4
 #: width (radial bins, 1/24 decade each) of the Gaussian that smooths the angular factor along the radius
 ANGLE_SMOOTHING = 2.0
+#: reduced radii (transport mean free paths) between which the camera on the normal passes from the tables'
+#: collision estimator to the moments' rebuild (HalfspaceTable._projected)
+NORMAL_TALLY_X = (1.0, 3.0)
+#: width (radial bins) of the Gaussian that smooths U's factor (HalfspaceTable._projected)
+NORMAL_SMOOTHING = 1.0
 #: order of the Lagrange interpolation between the tables' g nodes (1: linear)
 G_ORDER = 1
 
@@ -116,6 +125,9 @@ class HalfspaceTable:
     tail_ang: np.ndarray  # (G, E, M) angular moments of the tail, normalised to m = 0
     n_max: np.ndarray  # (G,) int
     provenance: dict
+    #: G arrays (E, X, NB_g) float64: the collision estimator's radiance along the normal (L x area per entering
+    #: packet), or None for a table without it
+    U: tuple | None = None
 
     @property
     def n_moments(self) -> int:
@@ -141,7 +153,7 @@ class HalfspaceTable:
         n_log = int(round(math.log(x_hi / x_lo) / dln))
         x_edges = np.concatenate([[0.0], x_lo * np.exp(dln * np.arange(n_log + 1)), [np.inf]])
         gs = d["g"].astype(float)
-        Hs, edges_l, nmax = [], [], []
+        Hs, Us, edges_l, nmax = [], [], [], []
         G, E = gs.size, d["etas"].size
         M = d["H"].shape[-1]
         tail_c = np.zeros((G, E))
@@ -150,6 +162,8 @@ class HalfspaceTable:
         for i in range(G):
             e, nb, H, n_max, last = unpack_g_node(d, i)
             Hs.append(H)
+            if "U" in d:
+                Us.append(d["U"][i, ..., :nb].astype(np.float64))
             edges_l.append(e)
             nmax.append(n_max)
             # the tail: its mass fixes C; the last octave gives its spread and its angles
@@ -164,7 +178,7 @@ class HalfspaceTable:
             tail_a[i] = np.nan_to_num(ang)
         prov = json.loads(str(d["provenance"]))
         return cls(gs, d["etas"].astype(float), x_edges, tuple(edges_l), tuple(Hs), tail_c, tail_k, tail_a,
-                   np.array(nmax), prov)  # fmt: skip
+                   np.array(nmax), prov, tuple(Us) if Us else None)  # fmt: skip
 
     @lru_cache(maxsize=1)
     def bin_geometry(self) -> tuple[np.ndarray, np.ndarray]:
@@ -192,6 +206,21 @@ class HalfspaceTable:
         (most at mu = 1); so the factor (projected / flux) is taken from the
         moments smoothed along ln x by a Gaussian of ANGLE_SMOOTHING bins,
         and the flux itself is left as tallied.
+
+        Along the normal (key ("view", 0.0)) near the beam the factor is the
+        tables' own tally of that radiance, the collision estimator U, where
+        the table has it: four moments cannot pin the radiance at mu = 1
+        where the exit light is peaked or flattened (they read 4-5% high at
+        0.1-0.3 mean free paths at g = 0, eta 1.4, against direct counts in
+        5- and 10-degree cones of 1.2e7 histories).  Beyond the beam the
+        moments' rebuild is unbiased (within 0.5% from 1 mfp out) and its
+        tables hold more packets than U's, so the factor passes from U's to
+        the moments' between :data:`NORMAL_TALLY_X` transport mean free paths.
+        A view or a cone near the normal takes the moments' error on the
+        normal as its own (:func:`_normal_weight`): the same direct counts
+        put the true radiance averaged over a 5- or 10-degree cone within
+        0.5% of its value on the normal near the beam, and 15- and 20-degree
+        cones 1-4% above it.
         """
         H = self.H[gi][ei]
         q = self.q(key, ei)
@@ -202,7 +231,31 @@ class HalfspaceTable:
         Hs = gaussian_filter1d(H, ANGLE_SMOOTHING, axis=0, mode="nearest")
         with np.errstate(invalid="ignore", divide="ignore"):
             factor = np.where(Hs[..., 0] > 0, (Hs @ q) / Hs[..., 0], 0.0)
+            near = _normal_weight(key) if self.U is not None else 0.0
+            if near > 0.0:
+                # U's own factor, smoothed less than the moments': near the beam it climbs steeply as x falls
+                # (x15 from 0.2 to 0.003 mfp at g 0.75), differently in each count bin, and smoothing U and the
+                # flux apart over ANGLE_SMOOTHING bins read it 2-10% low there (measured per bin against the
+                # unsmoothed factor); one bin keeps that to ~1% and halves U's own noise (4e5 packets).  Split
+                # half-spaces against the tables (benchmarks/layered_camera.py, view 0): 95th percentile 4.8%,
+                # worst 10.1% (unsmoothed 4.4 / 14.5%, two bins 5.9 / 10.0%, the moments 5.6 / 13.7%)
+                H0 = gaussian_filter1d(H[..., 0], NORMAL_SMOOTHING, axis=0, mode="nearest")
+                Us = gaussian_filter1d(self.U[gi][ei], NORMAL_SMOOTHING, axis=0, mode="nearest")
+                by_u = np.where(H0 > 0, np.pi * Us / np.where(H0 > 0, H0, 1.0), 0.0)
+                by_moments_0 = np.where(Hs[..., 0] > 0, (Hs @ self.q(("view", 0.0), ei)) / Hs[..., 0], 0.0)
+                # the moments' error on the normal, taken as the error over a view or cone near it
+                factor = factor + near * self._normal_share()[:, None] * (by_u - by_moments_0)
         return np.ascontiguousarray(H[..., 0] * np.maximum(factor, 0.0))
+
+    @lru_cache(maxsize=1)
+    def _normal_share(self) -> np.ndarray:
+        """(X,) the weight of U's factor per radial bin: 1 inside NORMAL_TALLY_X[0], 0 beyond NORMAL_TALLY_X[1],
+        linear in ln x between (bin 0, the core, 1; the last bin, beyond the table, 0)."""
+        x0, x1 = NORMAL_TALLY_X
+        c = np.concatenate([[0.0], self.x_log_centres, [np.inf]])
+        with np.errstate(divide="ignore"):
+            s = (math.log(x1) - np.log(np.maximum(c, 1e-300))) / math.log(x1 / x0)
+        return np.clip(s, 0.0, 1.0)
 
     @lru_cache(maxsize=64)
     def _tail_matrix(self, gi: int, ei: int) -> np.ndarray:
@@ -853,6 +906,22 @@ def _stencil(axis: str, x: float, order: int) -> tuple[np.ndarray, np.ndarray]:
     few values again and again)."""
     tab = table()
     return _lagrange(tab.g if axis == "g" else tab.etas, x, order)
+
+
+#: a view or cone (degrees) up to the first takes the whole of the collision estimator's correction to the
+#: moments' rebuild on the normal, fading linearly to none at the second (HalfspaceTable._projected): within 10
+#: degrees the radiance near the beam is flat to 0.5% (direct counts), beyond it bends; the fade between is an
+#: interpolation, not measured
+NORMAL_DEG = (10.0, 20.0)
+
+
+def _normal_weight(key) -> float:
+    """How much of the normal's correction a view key takes: 1 for a view or cone within NORMAL_DEG[0] degrees,
+    0 beyond NORMAL_DEG[1] and for the flux (None), linear between."""
+    if key is None:
+        return 0.0
+    lo, hi = NORMAL_DEG
+    return float(min(max((hi - float(key[1])) / (hi - lo), 0.0), 1.0))
 
 
 @lru_cache(maxsize=256)

@@ -78,6 +78,8 @@ _N_EXACT = 16
 _N_PER_OCTAVE = 6
 #: photons per batch (fixed, so a seed and a photon count give the same streams)
 _BATCH = 8192
+#: events deeper than this (mean free paths) send nothing worth scoring towards the normal (exp(-40) = 4e-18)
+UP_TAU_MAX = 40.0
 
 
 def count_bins(n_max: int) -> np.ndarray:
@@ -138,11 +140,15 @@ class TableGrid:
 
 @numba.njit(cache=True)
 def _walks(rng, n_packets, g, etas, n_max, nbin_of, ln_x_lo, dln_x, n_log, one_minus_g, n_mom,
-           H, rho2, single, truncated, counters, mu_in):  # fmt: skip
+           H, rho2, single, truncated, counters, mu_in, U, up_t):  # fmt: skip
     """Follow n_packets conservative walks and add to the tallies (see the module notes).
 
-    ``mu_in``: the cosine of the entering (refracted) direction from the inward normal.
+    ``mu_in``: the cosine of the entering (refracted) direction from the inward normal.  ``U`` (n_eta, n_x,
+    n_bins): the collision estimator of the radiance leaving along the normal, scored at every event after the
+    first, W_k p_HG(up) exp(-z) up_t[k] (up_t: the normal Fresnel transmittance over eta^2); an empty ``U``
+    (first axis 0) scores nothing.
     """
+    up = U.shape[0] > 0
     ne = etas.shape[0]
     W = np.empty(ne)
     nx = n_log + 2
@@ -219,6 +225,21 @@ def _walks(rng, n_packets, g, etas, n_max, nbin_of, ln_x_lo, dln_x, n_log, one_m
                 for k in range(ne):
                     truncated[k] += W[k]
                 break
+            if up and n >= 2 and z < UP_TAU_MAX:
+                den = 1.0 + g * g + 2.0 * g * uz  # cos(incoming, up) = -uz
+                v = (1.0 - g * g) / (4.0 * math.pi * den * math.sqrt(den)) * math.exp(-z)
+                xr = math.sqrt(x * x + y * y) * one_minus_g
+                if xr <= 0.0:
+                    iu = 0
+                else:
+                    iu = int(math.floor((math.log(xr) - ln_x_lo) / dln_x)) + 1
+                    if iu < 0:
+                        iu = 0
+                    elif iu > nx - 1:
+                        iu = nx - 1
+                ju = nbin_of[n]
+                for k in range(ne):
+                    U[k, iu, ju] += W[k] * v * up_t[k]
             xi = rng.random()
             ux, uy, uz = hg_scatter(ux, uy, uz, g, xi, 2.0 * math.pi * rng.random())
             tau = -math.log(1.0 - rng.random())
@@ -229,6 +250,8 @@ class HalfspaceRun:
     """Tallies of :func:`simulate_halfspace` for one g, normalised per entering packet.
 
     H : (n_eta, n_x, n_bins, M) exit weight x mu_o^m per packet (not per area)
+    U : (n_eta, n_x, n_bins) the collision estimator's radiance in air along the normal, summed over each bin
+        (L x area per packet), or None for runs made without it
     H_groups_m0 : (G, n_eta, n_x, n_bins) the m = 0 tally of G independent groups (noise)
     rho2 : (n_eta, n_bins) sum of w rho^2 per packet (rho in mean free paths 1/sigma_t)
     single : (n_eta,) exits after exactly one scattering, per packet
@@ -248,11 +271,12 @@ class HalfspaceRun:
     seed: int
     events: int
     elapsed_s: float
+    U: np.ndarray | None = None
 
 
 def simulate_halfspace(g: float, etas, n_packets: int, *, grid: TableGrid = TableGrid(), seed: int = 0,
                        groups: int = 8, progress: Callable[[float], object] | None = None,
-                       mu_in: float = 1.0) -> HalfspaceRun:  # fmt: skip
+                       mu_in: float = 1.0, normal: bool = True) -> HalfspaceRun:  # fmt: skip
     """Run the conservative half-space walks for one g and every index in ``etas``.
 
     ``mu_in`` (0, 1]: the entering beam's cosine inside the medium (1: normal
@@ -262,7 +286,9 @@ def simulate_halfspace(g: float, etas, n_packets: int, *, grid: TableGrid = Tabl
 
     ``groups`` independent groups of batches are kept apart for the m = 0
     tally, so that the noise of anything derived from it can be estimated
-    from their spread.  Batch b draws from
+    from their spread.  ``normal``: also score the collision estimator of the
+    radiance along the normal (``U``; at normal incidence only, about 1.5x the
+    time).  Batch b draws from
     ``default_rng(SeedSequence(seed, spawn_key=(round(1000 g), b)))``.
     """
     etas = np.asarray(etas, dtype=float)
@@ -286,6 +312,9 @@ def simulate_halfspace(g: float, etas, n_packets: int, *, grid: TableGrid = Tabl
     single = np.zeros(ne)
     trunc = np.zeros(ne)
     counters = np.zeros(2, dtype=np.int64)
+    score_up = normal and mu_in == 1.0
+    U = np.zeros((ne, grid.n_x, nb) if score_up else (0, 1, 1))
+    up_t = (1.0 - ((etas - 1.0) / (etas + 1.0)) ** 2) / etas**2
     n_batches = -(-n_packets // _BATCH)
     t0 = time.perf_counter()
     Hb = np.zeros(shape)
@@ -295,7 +324,7 @@ def simulate_halfspace(g: float, etas, n_packets: int, *, grid: TableGrid = Tabl
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
         Hb[...] = 0.0
         _walks(rng, n_b, float(g), etas, n_max, nbin_of, math.log(grid.x_lo), grid.dln_x, grid.n_log,
-               1.0 - g, grid.n_moments, Hb, rho2, single, trunc, counters, float(mu_in))  # fmt: skip
+               1.0 - g, grid.n_moments, Hb, rho2, single, trunc, counters, float(mu_in), U, up_t)  # fmt: skip
         H += Hb
         Hg[b % groups] += Hb[..., 0]
         if progress is not None:
@@ -307,7 +336,7 @@ def simulate_halfspace(g: float, etas, n_packets: int, *, grid: TableGrid = Tabl
     Hg = Hg / np.maximum(per_group, 1.0)[:, None, None, None]
     return HalfspaceRun(g=float(g), etas=etas, grid=grid, n_edges=edges, H=H / n, H_groups_m0=Hg, rho2=rho2 / n,
                         single=single / n, truncated=trunc / n, n_packets=int(n_packets), seed=int(seed),
-                        events=int(counters[0]), elapsed_s=elapsed)  # fmt: skip
+                        events=int(counters[0]), elapsed_s=elapsed, U=U / n if score_up else None)  # fmt: skip
 
 
 def combine_runs(runs: list[HalfspaceRun]) -> HalfspaceRun:
@@ -328,7 +357,8 @@ def combine_runs(runs: list[HalfspaceRun]) -> HalfspaceRun:
                         H_groups_m0=np.concatenate([r.H_groups_m0 for r in runs]), rho2=avg("rho2"),
                         single=avg("single"), truncated=avg("truncated"), n_packets=int(n.sum()),
                         seed=r0.seed, events=sum(r.events for r in runs),
-                        elapsed_s=sum(r.elapsed_s for r in runs))  # fmt: skip
+                        elapsed_s=sum(r.elapsed_s for r in runs),
+                        U=avg("U") if all(r.U is not None for r in runs) else None)  # fmt: skip
 
 
 def _quantise(a: np.ndarray, bits: int = 12) -> np.ndarray:
@@ -339,12 +369,15 @@ def _quantise(a: np.ndarray, bits: int = 12) -> np.ndarray:
 
 
 def write_table(runs: list[HalfspaceRun], path, *, made_by: str = "layerlux.profiles.halfspace_mc.write_table",
-                seeds: dict | None = None) -> None:  # fmt: skip
+                seeds: dict | None = None, normal_runs: dict | None = None) -> None:  # fmt: skip
     """Pack runs (one per g, the same index nodes and grid) into a ``layerlux.halfspace-table/1`` .npz.
 
-    Arrays only (no pickles): H quantised to float32 with 11 mantissa bits
-    (relative precision 5e-4, far below the tables' noise), the count-bin
-    edges padded with -1, and a JSON provenance record.
+    Arrays only (no pickles): H (and U, where every run has it) quantised to
+    float32 with 11 mantissa bits (relative precision 5e-4, far below the
+    tables' noise), the count-bin edges padded with -1, and a JSON provenance
+    record.  ``normal_runs``: per g, the provenance row of the runs that U
+    came from where they are not the runs of H (packets, seeds, events,
+    elapsed_s).
     """
     runs = sorted(runs, key=lambda r: r.g)
     seeds = seeds or {}
@@ -354,9 +387,13 @@ def write_table(runs: list[HalfspaceRun], path, *, made_by: str = "layerlux.prof
     H = np.zeros((gs.size, ne, nx, nb_max - 1, nm), np.float32)
     edges = np.full((gs.size, nb_max), -1, np.int64)
     rho2 = np.zeros((gs.size, ne, nb_max - 1))
+    with_u = all(r.U is not None for r in runs)
+    U = np.zeros((gs.size, ne, nx, nb_max - 1), np.float32)
     for i, r in enumerate(runs):
         nb = r.n_edges.size - 1
         H[i, :, :, :nb] = _quantise(r.H)
+        if with_u:
+            U[i, :, :, :nb] = _quantise(r.U)
         edges[i, : nb + 1] = r.n_edges
         rho2[i, :, :nb] = r.rho2
     grid = runs[0].grid
@@ -368,16 +405,20 @@ def write_table(runs: list[HalfspaceRun], path, *, made_by: str = "layerlux.prof
         "numpy": np.__version__,
         "numba": numba.__version__,
         "per_g": [{"g": r.g, "packets": r.n_packets, "seeds": list(seeds.get(r.g, [r.seed])), "events": r.events,
-                   "elapsed_s": round(r.elapsed_s, 1)} for r in runs],  # fmt: skip
+                   "elapsed_s": round(r.elapsed_s, 1)}
+                  | ({"normal": (normal_runs or {})[r.g]} if r.g in (normal_runs or {}) else {})
+                  for r in runs],  # fmt: skip
         "units": "H: exit weight x mu_o^m per entering packet, summed over each (x, n) bin (not per area); "
-        "x = r sigma_t (1 - g), transport mean free paths of the conservative medium",
+        "U: the collision estimator's radiance in air along the normal (L x area) per entering packet, summed "
+        "over each (x, n) bin; x = r sigma_t (1 - g), transport mean free paths of the conservative medium",
     }
-    np.savez_compressed(
-        path, format="layerlux.halfspace-table/1", g=gs, etas=runs[0].etas, n_edges=edges, H=H, rho2=rho2,
-        single=np.stack([r.single for r in runs]), truncated=np.stack([r.truncated for r in runs]),
-        x_lo=grid.x_lo, x_hi=grid.x_hi, per_decade=grid.per_decade, n_max_transport=grid.n_max_transport,
-        provenance=json.dumps(prov),
-    )  # fmt: skip
+    arrays = dict(format="layerlux.halfspace-table/1", g=gs, etas=runs[0].etas, n_edges=edges, H=H, rho2=rho2,
+                  single=np.stack([r.single for r in runs]), truncated=np.stack([r.truncated for r in runs]),
+                  x_lo=grid.x_lo, x_hi=grid.x_hi, per_decade=grid.per_decade, n_max_transport=grid.n_max_transport,
+                  provenance=json.dumps(prov))  # fmt: skip
+    if with_u:
+        arrays["U"] = U
+    np.savez_compressed(path, **arrays)
 
 
 def runs_of_table(path) -> tuple[list[HalfspaceRun], dict]:
@@ -401,12 +442,14 @@ def runs_of_table(path) -> tuple[list[HalfspaceRun], dict]:
     runs = []
     for i, g in enumerate(d["g"].astype(float)):
         e, nb, H, _, _ = unpack_g_node(d, i)
+        U = d["U"][i, ..., :nb].astype(np.float64) if "U" in d else None
         row = per_g.get(float(g), {})
         runs.append(HalfspaceRun(g=float(g), etas=d["etas"], grid=grid, n_edges=e, H=H,
                                  H_groups_m0=np.zeros((0,) + d["H"].shape[1:3] + (nb,), np.float32),
                                  rho2=d["rho2"][i, :, :nb], single=d["single"][i], truncated=d["truncated"][i],
                                  n_packets=int(row.get("packets", 0)), seed=int(row.get("seeds", [0])[0]),
-                                 events=int(row.get("events", 0)), elapsed_s=float(row.get("elapsed_s", 0.0))))  # fmt: skip
+                                 events=int(row.get("events", 0)), elapsed_s=float(row.get("elapsed_s", 0.0)),
+                                 U=U))  # fmt: skip
     return runs, prov
 
 
@@ -419,4 +462,4 @@ def load_run(path) -> HalfspaceRun:
     return HalfspaceRun(g=float(d["g"]), etas=d["etas"], grid=grid, n_edges=d["n_edges"], H=d["H"],
                         H_groups_m0=d["H_groups_m0"], rho2=d["rho2"], single=d["single"], truncated=d["truncated"],
                         n_packets=int(d["n_packets"]), seed=int(d["seed"]), events=int(d["events"]),
-                        elapsed_s=float(d["elapsed_s"]))  # fmt: skip
+                        elapsed_s=float(d["elapsed_s"]), U=d["U"] if "U" in d else None)  # fmt: skip

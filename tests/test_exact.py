@@ -51,6 +51,10 @@ def test_reflection_law_matches_chandrasekhar(a):
         ours = tab.bin_mass(0, 0, a, q).sum() + a / (4.0 * (1.0 + mu))
         ref = a * _h_function(a, mu)[0] * h1 / (4.0 * (1.0 + mu))
         assert ours == pytest.approx(ref, rel=0.01), (a, mu)
+    # along the normal the camera takes the tables' collision estimator U, a tally of its own (4e5 packets):
+    # within 0.07% of the identity at every albedo here (the moments' rebuild at mu = 1: 0.04-0.37%); 1% as above
+    ours = tab.bin_mass(0, 0, a, tab.q(("view", 0.0), 0), key=("view", 0.0)).sum() + a / 8.0
+    assert ours == pytest.approx(a * h1 * h1 / 8.0, rel=0.01), a
 
 
 @pytest.mark.parametrize("a", [0.05, 0.5, 0.9, 0.99, 0.9999])
@@ -125,6 +129,15 @@ def test_a_regenerated_slice_agrees_within_its_noise():
             assert ok.sum() > 25, (eta, a)
             dev = np.abs(fresh[ok] - ref[ok])
             assert np.all(dev <= 5 * err[ok] + 0.01 * ref[ok]), (eta, a, np.max(dev / err[ok]))
+            # the normal radiance U (the shipped one from 4e5 packets of other seeds) in bands of a decade of
+            # radius from 0.01 to 10 transport mean free paths: within 3% (measured within 1.1%, the same
+            # histories serving all three albedos)
+            edges = shipped.x_edges
+            for lo in (0.01, 0.1, 1.0):
+                band = (edges[:-1] >= lo) & (edges[1:] <= 10 * lo * 1.0001)
+                u_new = (run.U[k] @ w)[band].sum()
+                u_old = (shipped.U[0][ei[eta]] @ w)[band].sum()
+                assert u_new == pytest.approx(u_old, rel=0.03), (eta, a, lo)
 
 
 def test_write_table_round_trip(tmp_path):
@@ -134,6 +147,7 @@ def test_write_table_round_trip(tmp_path):
     tab = exact.HalfspaceTable.from_npz(path)
     assert tab.g.tolist() == [0.0] and tab.etas.tolist() == [1.0, 1.5]
     assert np.allclose(tab.H[0], run.H, rtol=1e-3, atol=0)
+    assert tab.U is not None and np.allclose(tab.U[0], run.U, rtol=1e-3, atol=0)
     assert tab.provenance["per_g"][0]["packets"] == 8192
     # a=1: what left plus what the cut kept is everything that entered (no absorption): exactly for eta 1
     # (no roulette), in expectation for 1.5, whose weights roulette played with (8192 packets: ~1e-3)
@@ -395,3 +409,16 @@ def test_no_dark_radius_at_the_tables_edge():
             for c in range(2):
                 r = np.exp(t[-1]) / (st[c] * c_g[c]) * (1.0 + np.linspace(-1e-13, 1e-13, 41))
                 assert (exact.multiple(sa, ssp, eta, g, r, 0.0)[c] > 0).all(), (g, eta, gi, c)
+
+
+@pytest.mark.parametrize("case", [(0.02, 1.0, 1.4, 0.0), (0.05, 2.0, 1.3, 0.8), (0.1, 1.0, 1.0, 0.5)])
+def test_a_ten_degree_cone_near_the_beam_sees_what_the_normal_sees(case):
+    """Near the beam (0.1-1 transport mean free paths) direct counts of 1.2e7 histories put the radiance averaged
+    over a 10-degree cone within 0.5% of its value on the normal (g 0, eta 1.4; benchmarks/normal_view.py and the
+    layered model's collision estimator).  The tables' normal value is their collision estimator U, a cone's
+    average the moments' rebuild corrected by the moments' error on the normal; without that correction the two
+    differed by up to 6% here.  3%: the moments' own variation over the cone, measured within 2.2%."""
+    sa, ssp, eta, g = case
+    r = np.geomspace(0.1, 1.0, 8) / (sa + ssp)
+    ratio = exact.multiple(sa, ssp, eta, g, r, 0.0, cone_deg=10.0) / exact.multiple(sa, ssp, eta, g, r, 0.0)
+    assert np.all(np.abs(ratio - 1.0) < 0.03), ratio
