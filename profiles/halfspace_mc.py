@@ -139,6 +139,15 @@ class TableGrid:
 
 
 @numba.njit(cache=True)
+def _x_bin(xr, ln_x_lo, dln_x, nx):
+    """The radial bin of reduced radius xr: 0 for [0, x_lo), then the log bins, the last for everything beyond."""
+    if xr <= 0.0:
+        return 0
+    ix = int(math.floor((math.log(xr) - ln_x_lo) / dln_x)) + 1
+    return min(max(ix, 0), nx - 1)
+
+
+@numba.njit(cache=True)
 def _walks(rng, n_packets, g, etas, n_max, nbin_of, ln_x_lo, dln_x, n_log, one_minus_g, n_mom,
            H, rho2, single, truncated, counters, mu_in, U, up_t):  # fmt: skip
     """Follow n_packets conservative walks and add to the tallies (see the module notes).
@@ -173,15 +182,7 @@ def _walks(rng, n_packets, g, etas, n_max, nbin_of, ln_x_lo, dln_x, n_log, one_m
                 tau -= d
                 mu_i = -uz
                 rho = math.sqrt(x * x + y * y)
-                xr = rho * one_minus_g
-                if xr <= 0.0:
-                    ix = 0
-                else:
-                    ix = int(math.floor((math.log(xr) - ln_x_lo) / dln_x)) + 1
-                    if ix < 0:
-                        ix = 0
-                    elif ix > nx - 1:
-                        ix = nx - 1
+                ix = _x_bin(rho * one_minus_g, ln_x_lo, dln_x, nx)
                 wmax = 0.0
                 counters[1] += 1
                 for k in range(ne):
@@ -228,15 +229,7 @@ def _walks(rng, n_packets, g, etas, n_max, nbin_of, ln_x_lo, dln_x, n_log, one_m
             if up and n >= 2 and z < UP_TAU_MAX:
                 den = 1.0 + g * g + 2.0 * g * uz  # cos(incoming, up) = -uz
                 v = (1.0 - g * g) / (4.0 * math.pi * den * math.sqrt(den)) * math.exp(-z)
-                xr = math.sqrt(x * x + y * y) * one_minus_g
-                if xr <= 0.0:
-                    iu = 0
-                else:
-                    iu = int(math.floor((math.log(xr) - ln_x_lo) / dln_x)) + 1
-                    if iu < 0:
-                        iu = 0
-                    elif iu > nx - 1:
-                        iu = nx - 1
+                iu = _x_bin(math.sqrt(x * x + y * y) * one_minus_g, ln_x_lo, dln_x, nx)
                 ju = nbin_of[n]
                 for k in range(ne):
                     U[k, iu, ju] += W[k] * v * up_t[k]
