@@ -79,6 +79,13 @@ What is tallied and what is closed form:
   It scores the radiance exactly on the normal at every event that can send
   light there, where a window of exits counted the few that happened to leave
   within 20 degrees of it;
+* a camera's cone [0, theta_c] (its aperture, ``cone_deg``) asked of a fresh
+  simulation gets records of the same kind (:attr:`Histories.cone`): per
+  event a direction drawn from the cone with the weight cos dOmega, the
+  radiance along the slanted, refracted path to the top face, recorded where
+  that path leaves (up to :data:`CONE_RECORDS_MAX_DEG`; a 15-degree cone's
+  profile on a split half-space: median 2.5-2.7% -> 1.0-1.35%, 95th
+  percentile 6.9-8.7% -> 4.2-5.4% against the tables, 3 seeds of 3e5);
 * light that leaves without scattering (a Fresnel echo of an internal
   interface, the ballistic transmission) is specular, a delta in position and
   direction, and is not in the profiles (as the top face's own specular
@@ -108,7 +115,7 @@ import numba
 import numpy as np
 
 from .layer import LayerStack, as_stack
-from .montecarlo import _face_distance, _meet_face, _refract, default_r_max, hg_scatter
+from .montecarlo import _face_distance, _fresnel, _meet_face, _refract, default_r_max, hg_scatter
 
 __all__ = ["Histories", "FewEffective", "simulate_histories", "profiles", "totals", "events_estimate", "CACHE", "DEFAULT_PACKETS",
            "MIN_ESS", "PER_DECADE"]
@@ -139,6 +146,9 @@ REWEIGH_SPANS, REWEIGH_MIN_EXITS = 4, 20_000
 #: more runs again with twice the room); events more than UP_TAU_MAX optical depths below the top face send
 #: nothing worth a record (exp(-40) = 4e-18)
 UP_RATE, UP_ROOM, UP_TAU_MAX = 0.25, 2.0, 40.0
+#: the widest camera cone (degrees) served by the collision estimator's cone records; a wider one is counted from
+#: the exits (it holds enough of them, and the records' slanted paths grow long)
+CONE_RECORDS_MAX_DEG = 30.0
 
 
 @functools.lru_cache(maxsize=None)
@@ -151,9 +161,11 @@ def _reweigh_pool() -> concurrent.futures.ThreadPoolExecutor:
 @numba.njit(cache=True, nogil=True)
 def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_threshold, survival,
             side, r_out, mu_out, w_out, n_out, len_out, rho_out, simple, start,
-            rng_up, up_rate, tau_above, up_factor, up_r, up_w, up_n, up_len, up_rho, up_start):  # fmt: skip
+            rng_up, up_rate, tau_above, up_factor, up_r, up_w, up_n, up_len, up_rho, up_start,
+            rng_cone, cone_cos2, c_r, c_w, c_n, c_len, c_rho, c_start):  # fmt: skip
     """Follow packets of one channel and record every scattered exit from index ``start``, and the collision
-    estimator's records towards the normal from index ``up_start``; returns (exit end, record end, overflowed).
+    estimator's records towards the normal from index ``up_start`` and into a cone from ``c_start``; returns
+    (exit end, normal record end, cone record end, overflowed).
 
     Same rules as :func:`layerlux.profiles.montecarlo._transport_batch`.  Per
     exit: side (0 top, 1 bottom), radius, exit cosine in air, weight, events,
@@ -169,12 +181,25 @@ def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_th
     path to the top face added) and displacements so far.  A batch whose records
     would pass the arrays' end records no more and reports it (the caller runs
     it again with room: the same seeds give the same histories).
+
+    The records into the cone [0, theta_c] about the normal in air (cos^2 theta_c = ``cone_cos2``; 2 for none):
+    at every event but the top layer's simple single (the closed form's), a direction in air drawn from the
+    cone with the weight cos dOmega (mu^2 uniform, from ``rng_cone``), refracted into each layer above by
+    Snell's law, and the radiance the event sends along it, w p_HG exp(-tau) prod T / (eta_k^2 mu_k) (the
+    optical depth and the faces' Fresnel transmittances along the slanted path, eta_k and mu_k the index and
+    cosine in the event's layer), kept with probability min(1, up_rate 4 pi value / w) like the normal's; the
+    record sits where that path meets the top face, with the slant paths and shifts added per layer.  Their
+    mean over the cone is the cone's cos-weighted average of L.
     """
     n_layers = z_top.shape[0]
     k = start
     k_up = up_start
     cap_up = up_r.shape[0]
+    k_c = c_start
+    cap_c = c_r.shape[0]
     overflow = False
+    shift = np.zeros(n_layers)
+    slant = np.zeros(n_layers)
     n_ev = np.zeros(n_layers, np.int64)
     path = np.zeros(n_layers)
     dxy = np.zeros((n_layers, 2))
@@ -267,6 +292,63 @@ def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_th
                                 else:
                                     up_len[k_up, i] = path[i]
                             k_up += 1
+            if cone_cos2 < 1.0 and (total >= 2 or layer > 0 or met):
+                # a first roulette on a bound of the record's keep probability (the vertical optical depth, the
+                # phase function's peak, no Fresnel loss, the cone's steepest cosine) spares the direction and the
+                # path of the deep events that could never be kept; the second keeps with probability keep / p1,
+                # so that a record is kept with probability keep, as without the first
+                gl = g[layer]
+                bound = (up_rate * (1.0 + gl) / ((1.0 - gl) * (1.0 - gl)) * math.exp(-(mt * (z - z_top[layer]) + tau_above[layer]))
+                         / (n_index[layer + 1] ** 2 * math.sqrt(cone_cos2)))  # fmt: skip
+                p1 = min(bound, 1.0)
+                go = p1 >= 1.0 or rng_cone.random() < p1
+            else:
+                go = False
+            if go:
+                m2 = 1.0 - rng_cone.random() * (1.0 - cone_cos2)
+                s_air = math.sqrt(max(0.0, 1.0 - m2))
+                phi = 2.0 * math.pi * rng_cone.random()
+                cph = math.cos(phi)
+                sph = math.sin(phi)
+                t_c = 0.0
+                trans = 1.0
+                for j in range(layer, -1, -1):
+                    sj = s_air / n_index[j + 1]
+                    mj = math.sqrt(1.0 - sj * sj)
+                    dz = (z - z_top[j]) if j == layer else (z_bot[j] - z_top[j])
+                    slant[j] = dz / mj
+                    shift[j] = dz * sj / mj
+                    t_c += mu_t[j] * slant[j]
+                    if n_index[j + 1] != n_index[j]:
+                        trans *= 1.0 - _fresnel(n_index[j + 1], n_index[j], mj)[0]
+                if t_c < UP_TAU_MAX and w > 0.0:
+                    sk = s_air / n_index[layer + 1]
+                    mk = math.sqrt(1.0 - sk * sk)
+                    den = 1.0 + gl * gl - 2.0 * gl * (ux * sk * cph + uy * sk * sph - uz * mk)
+                    p_hg = (1.0 - gl * gl) / (4.0 * math.pi * den * math.sqrt(den))
+                    val = w * p_hg * math.exp(-t_c) * trans / (n_index[layer + 1] ** 2 * mk)
+                    keep = up_rate * 4.0 * math.pi * val / w
+                    if keep >= p1 or rng_cone.random() * p1 < keep:
+                        if k_c >= cap_c:
+                            overflow = True
+                        else:
+                            xe = x
+                            ye = y
+                            for i in range(n_layers):
+                                c_n[k_c, i] = n_ev[i]
+                                if i <= layer:
+                                    c_len[k_c, i] = path[i] + slant[i]
+                                    c_rho[k_c, i, 0] = dxy[i, 0] + shift[i] * cph
+                                    c_rho[k_c, i, 1] = dxy[i, 1] + shift[i] * sph
+                                    xe += shift[i] * cph
+                                    ye += shift[i] * sph
+                                else:
+                                    c_len[k_c, i] = path[i]
+                                    c_rho[k_c, i, 0] = dxy[i, 0]
+                                    c_rho[k_c, i, 1] = dxy[i, 1]
+                            c_r[k_c] = math.sqrt(xe * xe + ye * ye)
+                            c_w[k_c] = val / min(keep, 1.0)
+                            k_c += 1
             xi = rng.random()
             psi = 2.0 * math.pi * rng.random()
             ux, uy, uz = hg_scatter(ux, uy, uz, g[layer], xi, psi)
@@ -275,7 +357,7 @@ def _record(rng, n_photons, z_top, z_bot, mu_a, mu_t, g, n_index, w_launch, w_th
                     w /= survival
                 else:
                     break
-    return k, k_up, overflow
+    return k, k_up, k_c, overflow
 
 
 #: effective exits (at the run's own coefficients) below which a bin counts as empty: a bin whose few exits carry
@@ -439,6 +521,16 @@ class Histories:
     #: "exit" a record of the radiance one event sends straight up and out (weight in radiance units, mu 1), with
     #: the events, path lengths and displacements that reweight and rescale it like an exit
     normal: "Histories | None" = None
+    #: (cone_deg, records) of the collision estimator into the exit cone [0, cone_deg] (:func:`_record`), made
+    #: when the simulation was asked for that cone; None otherwise (a cone is then counted from the exits)
+    cone: tuple | None = None
+
+    def cone_records(self, window) -> "Histories | None":
+        """The cone records that serve ``window`` (mu_lo, 1, 1) (a cone about the normal, as camera_window gives
+        it), or None where these histories have none for that cone."""
+        if self.cone is None or len(window) < 3 or window[1] != 1.0 or int(window[2]) != 1:
+            return None
+        return self.cone[1] if abs(math.cos(math.radians(self.cone[0])) - float(window[0])) < 1e-12 else None
 
     def window_presence(self, window) -> np.ndarray:
         """(B,) bool: the bins in which the run itself has at least :data:`MIN_BIN_COUNT` effective exits inside
@@ -446,6 +538,9 @@ class Histories:
         key = (float(window[0]), float(window[1]), int(window[2]) if len(window) > 2 else 1)
         if key[2] == NORMAL_RECORDS:
             return self.normal_records().count_top0 >= MIN_BIN_COUNT
+        cone = self.cone_records(key)
+        if cone is not None:
+            return cone.count_top0 >= MIN_BIN_COUNT
         if key not in self.window_bins0:
             sel = (self.side == 0) & ~self.simple & (self.mu >= key[0]) & (self.mu <= key[1])
             if key[2] > 1:
@@ -529,14 +624,18 @@ class Histories:
         :data:`NO_DIRECT` (:func:`camera_window`); a window with n_min :data:`NORMAL_RECORDS` is the column of
         the records towards the normal (:attr:`normal`: their radiance in air, summed per bin)."""
         windows = [tuple(w) + (1,) * (3 - len(w)) for w in windows]
-        if any(w[2] == NORMAL_RECORDS for w in windows):
-            own = [w for w in windows if w[2] != NORMAL_RECORDS]
+
+        def records_of(w):
+            return self.normal_records() if w[2] == NORMAL_RECORDS else self.cone_records(w)
+
+        if any(records_of(w) is not None for w in windows):
+            own = [w for w in windows if records_of(w) is None]
             top, bot, n_top, n_bot, ess = self.reweighed(sigma_s, sigma_t, scale, own)
-            up = self.normal_records().reweighed(sigma_s, sigma_t, scale)[0][:, 0]
             cols, k = [top[:, :N_MOMENTS]], N_MOMENTS
             for w in windows:
-                if w[2] == NORMAL_RECORDS:
-                    cols.append(up[:, None])
+                rec = records_of(w)
+                if rec is not None:
+                    cols.append(rec.reweighed(sigma_s, sigma_t, scale)[0][:, :1])
                 else:
                     cols.append(top[:, k:k + 1])
                     k += 1
@@ -650,7 +749,9 @@ def _compile() -> None:
             np.array([1.0, 1.4, 1.0]), 0.97, 1e-4, 0.1, np.zeros(E, np.int8), np.zeros(E), np.zeros(E),
             np.zeros(E), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros((E, 1, 2)), np.zeros(E, np.bool_),
             0, np.random.default_rng(1), UP_RATE, np.zeros(1), np.ones(1), np.zeros(E), np.zeros(E),
-            np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros((E, 1, 2)), 0)  # fmt: skip
+            np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros((E, 1, 2)), 0,
+            np.random.default_rng(2), 0.9, np.zeros(E), np.zeros(E), np.zeros((E, 1), np.int32), np.zeros((E, 1)),
+            np.zeros((E, 1, 2)), 0)  # fmt: skip
     o = np.ones(1)
     _reweigh_kernel(0, E, np.zeros(E, np.int8), np.zeros(E, np.bool_), np.zeros(E, np.bool_), np.zeros(E, np.int64), np.ones(E),
                     np.zeros((E, 1, 2)), np.zeros((E, 1), np.int32), np.zeros((E, 1)), np.zeros(E),
@@ -661,8 +762,11 @@ def _compile() -> None:
 
 
 def simulate_histories(stack: LayerStack, channel: int, n_photons: int = DEFAULT_PACKETS, *, seed: int = 0,
-                       progress: Callable[[float], Any] | None = None) -> Histories:  # fmt: skip
+                       progress: Callable[[float], Any] | None = None, cone_deg: float = 0.0) -> Histories:  # fmt: skip
     """Simulate one channel of ``stack`` and keep every scattered exit (see the module notes).
+
+    ``cone_deg`` > 0: also the collision estimator's records into the exit cone [0, cone_deg] in air
+    (:attr:`Histories.cone`), what a camera's aperture averages over.
 
     Raises ValueError for a semi-infinite bottom layer without absorption in
     this channel (its packets would never finish).
@@ -670,6 +774,9 @@ def simulate_histories(stack: LayerStack, channel: int, n_photons: int = DEFAULT
     stack = as_stack(stack)
     if isinstance(n_photons, bool) or not isinstance(n_photons, (int, np.integer)) or n_photons < 1000:
         raise ValueError(f"n_photons must be an integer >= 1000, got {n_photons!r}")
+    if not (0.0 <= cone_deg < 90.0):
+        raise ValueError(f"cone_deg must be in [0, 90) degrees, got {cone_deg!r}")
+    cone_cos2 = math.cos(math.radians(cone_deg)) ** 2 if cone_deg > 0 else 2.0
     bottom = stack.layers[-1]
     if bottom.semi_infinite and float(bottom.sigma_a[channel]) <= 0:
         raise ValueError(f"layers[{len(stack.layers) - 1}].sigma_a must be > 0 mm^-1 for a semi-infinite bottom "
@@ -714,27 +821,33 @@ def simulate_histories(stack: LayerStack, channel: int, n_photons: int = DEFAULT
         # Its records towards the normal go to arrays of its own, run again with more room if they fill
         nb = min(_BATCH, N - starts[b])
         cap = max(1024, int(UP_ROOM * nb))
+
+        def room(m):
+            return (np.zeros(m), np.zeros(m), np.zeros((m, L), np.int32), np.zeros((m, L)), np.zeros((m, L, 2)))
+
         while True:
             rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(channel, b)))
             rng_up = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(channel, b, 1)))
-            up = (np.zeros(cap), np.zeros(cap), np.zeros((cap, L), np.int32), np.zeros((cap, L)),
-                  np.zeros((cap, L, 2)))  # fmt: skip
-            end, end_up, full = _record(rng, nb, z_top, z_bot, sa, st, g, n_index, w_launch, 1e-4, 0.1,
-                                        side, r, mu, w, n, ln, rho, simple, starts[b],
-                                        rng_up, UP_RATE, tau_above, up_factor, *up, 0)  # fmt: skip
+            rng_cone = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(channel, b, 2)))
+            up, cone = room(cap), room(cap if cone_deg > 0 else 1)
+            end, end_up, end_c, full = _record(rng, nb, z_top, z_bot, sa, st, g, n_index, w_launch, 1e-4, 0.1,
+                                               side, r, mu, w, n, ln, rho, simple, starts[b],
+                                               rng_up, UP_RATE, tau_above, up_factor, *up, 0,
+                                               rng_cone, cone_cos2, *cone, 0)  # fmt: skip
             if not full:
-                return end, tuple(a[:end_up] for a in up)
+                return end, tuple(a[:end_up] for a in up), tuple(a[:end_c] for a in cone)
             cap *= 2
 
     ends = [0] * len(starts)
     ups: list = [None] * len(starts)
+    cones: list = [None] * len(starts)
     workers = max(1, min(SIMULATION_THREADS, len(starts)))
     with concurrent.futures.ThreadPoolExecutor(workers) as pool:
         futures = {pool.submit(batch, b): b for b in range(len(starts))}
         done = 0
         for fut in concurrent.futures.as_completed(futures):
             b = futures[fut]
-            ends[b], ups[b] = fut.result()
+            ends[b], ups[b], cones[b] = fut.result()
             done += min(_BATCH, N - starts[b])
             if progress is not None:
                 progress(done / N)
@@ -744,12 +857,15 @@ def simulate_histories(stack: LayerStack, channel: int, n_photons: int = DEFAULT
     h = _histories(stack, ss, st, N, w_launch, edges, side[keep], r[keep], mu[keep], w[keep], n[keep], ln[keep],
                    rho[keep], simple[keep], elapsed, seed)  # fmt: skip
     object.__setattr__(h, "direct", _direct_singles(stack, h))
-    u_r, u_w, u_n, u_len, u_rho = (np.concatenate([u[j] for u in ups]) for j in range(5))
-    E_up = u_r.size
-    up = _histories(stack, ss, st, N, w_launch, edges, np.zeros(E_up, np.int8), u_r, np.ones(E_up), u_w, u_n, u_len,
-                    u_rho, np.zeros(E_up, np.bool_), elapsed, seed)  # fmt: skip
-    object.__setattr__(up, "direct", np.zeros(E_up, np.bool_))
-    object.__setattr__(h, "normal", up)
+    def records(parts) -> Histories:
+        u_r, u_w, u_n, u_len, u_rho = (np.concatenate([u[j] for u in parts]) for j in range(5))
+        E = u_r.size
+        return _histories(stack, ss, st, N, w_launch, edges, np.zeros(E, np.int8), u_r, np.ones(E), u_w, u_n, u_len,
+                          u_rho, np.zeros(E, np.bool_), elapsed, seed)  # fmt: skip
+
+    object.__setattr__(h, "normal", records(ups))
+    if cone_deg > 0:
+        object.__setattr__(h, "cone", (float(cone_deg), records(cones)))
     return h
 
 
@@ -887,7 +1003,9 @@ class _Cache:
         if self._refuse and self._min_ess is not None and runs:
             raise FewEffective(f"the histories held reach an effective sample size of {best[-1]:.3g} here, below "
                                f"the pinned {self._min_ess:g}")  # fmt: skip
-        h = simulate_histories(stack, c, n_photons, seed=seed, progress=progress)
+        cones = [math.degrees(math.acos(w[0])) for w in windows if len(w) > 2 and w[1] == 1.0 and int(w[2]) == 1]
+        h = simulate_histories(stack, c, n_photons, seed=seed, progress=progress,
+                               cone_deg=cones[0] if cones and cones[0] <= CONE_RECORDS_MAX_DEG else 0.0)  # fmt: skip
         self.simulations += 1
         runs.insert(0, h)
         del runs[4:]
@@ -1181,8 +1299,9 @@ def profiles(stack: LayerStack, r_mm: np.ndarray, *, what: str, view_deg: float 
             out[c] = _bins_to_values(top[:, 0], h.r_edges_mm, r, n_top) / h.w_launch
         else:
             lo, hi, n_min = windows[0]
-            if n_min == NORMAL_RECORDS:
-                # the records carry L in air; their sum per bin over its area, times pi, is Q
+            if n_min == NORMAL_RECORDS or h.cone_records(windows[0]) is not None:
+                # the records carry L in air (a cone's: L at a direction drawn from it with the weight cos
+                # dOmega, so their mean is its average); their sum per bin over its area, times pi, is Q
                 projected = np.where(h.window_presence(windows[0]), top[:, N_MOMENTS], 0.0) * math.pi
             else:
                 # pi L averaged over the window with the weight cos(theta) dOmega: mass / (area pi (sin^2 hi -

@@ -324,3 +324,53 @@ def test_the_records_towards_the_normal_hold_chandrasekhars_multiple_scattering(
     # every record is off the beam's axis (the first event, on it, is the closed forms' part) and carries a
     # finite positive weight; and the profile on the normal is built from them
     assert np.all(h.normal.r_mm > 0) and np.all(np.isfinite(h.normal.w0)) and np.all(h.normal.w0 > 0)
+
+
+@pytest.mark.parametrize("cone", [15.0, 30.0])
+def test_the_cone_records_hold_chandrasekhars_reflection_law_over_the_cone(cone):
+    """The collision estimator's records into a camera's cone (Histories.cone) against the reflection law of an
+    index-matched isotropic half-space (Chandrasekhar 1950): pi int L dA at exit cosine mu is
+    a H(mu) H(1) / (4 (1 + mu)); averaged over the cone with the weight mu dmu, less the top layer's simple singles
+    (the closed form's part, a / (4 (1 + mu)) (1 - exp(-sigma_t d (1 + 1 / mu))) for a coat d), it is what the
+    records hold.  Tolerance 2.5%: 3 seeds of 1e5 packets were within 0.5% (a' 0.9, 0.99; 15 and 30 degrees)."""
+    from test_exact import _h_function
+
+    a, d = 0.9, 0.5
+    layer = Layer((1.0 - a) / a, 1.0, 1.0, math.inf)
+    stack = LayerStack((layer.replace(thickness=d), layer))
+    x, wq = np.polynomial.legendre.leggauss(64)
+    c0 = math.cos(math.radians(cone))
+    mu = c0 + (1.0 - c0) * 0.5 * (x + 1.0)
+    wmu = wq * mu
+    f = a * (_h_function(a, mu) * _h_function(a, 1.0)[0] - 1.0 + np.exp(-d / a * (1.0 + 1.0 / mu))) / (4.0 * (1.0 + mu))
+    ref = (wmu @ f) / wmu.sum()
+    h = layered_mc.simulate_histories(stack, 0, 100_000, seed=4, cone_deg=cone)
+    ss, st = layered_mc._coefficients(stack, 0)
+    assert h.cone[0] == cone
+    assert math.pi * h.cone[1].reweighed(ss, st)[0][:, 0].sum() == pytest.approx(ref, rel=0.025)
+
+
+def test_the_cone_records_agree_with_the_exits_counted_in_the_cone():
+    """Two estimators of one quantity from the same histories: the exits that leave inside a 30-degree cone,
+    counted, and the collision estimator's records into it (slanted paths through a coat of index 1.4 over a
+    base of 1.3, Fresnel at both faces, the base's singles included).  Bands of radius 0.1-0.3, 0.3-1, 1-3 mm:
+    within 3% (1e6 packets; two seeds of 4e6 were within 1.1%, the exits' count noise)."""
+    stack = _coat_over_base()
+    h = layered_mc.simulate_histories(stack, 0, 1_000_000, seed=6, cone_deg=30.0)
+    ss, st = layered_mc._coefficients(stack, 0)
+    lo = math.cos(math.radians(30.0))
+    assert h.cone_records((lo, 1.0, 1)) is h.cone[1] and h.cone_records((lo, 1.0, 2)) is None
+    rec = h.reweighed(ss, st, None, [(lo, 1.0, 1)])[0][:, layered_mc.N_MOMENTS]
+    kept, h_cone = h.cone, None
+    object.__setattr__(h, "cone", h_cone)  # the same histories, the cone counted from their exits
+    counted = h.reweighed(ss, st, None, [(lo, 1.0, 1)])[0][:, layered_mc.N_MOMENTS]
+    object.__setattr__(h, "cone", kept)
+    e = h.r_edges_mm
+    for a, b in ((0.1, 0.3), (0.3, 1.0), (1.0, 3.0)):
+        sel = (e[:-1] >= a) & (e[1:] <= b * 1.0001)
+        assert math.pi * rec[sel].sum() == pytest.approx(counted[sel].sum() / (1.0 - lo * lo), rel=0.03), (a, b)
+    # a camera's cone asked of a fresh cache is served by its records
+    layered_mc.CACHE.clear()
+    radiance(stack, np.array([0.5, 1.0]), cone_deg=15.0, model="exact")
+    run = next(iter(layered_mc.CACHE._store.values()))[0]
+    assert run.cone is not None and run.cone[0] == pytest.approx(15.0)
