@@ -5,7 +5,8 @@ Run by hand (about 5 minutes on 2 cores):
 
     .venv/bin/python benchmarks/bench_layered_exact.py --out benchmarks/reports/exact [--photons 4000000]
 
-Writes ``layered.md`` in --out.  Sections:
+Writes ``layered.md`` in --out (with ``--quick``, sections 2 and 3 only, ``layered_quick.md``, so that a quick
+run does not replace the accuracy section).  Sections:
 
 1. accuracy: Q = pi L / P in the [0, 30] degree exit bin and the flux R(r) of
    six stacks (coats of 0.05-5 transport mean free paths over a base, eta
@@ -188,7 +189,7 @@ def main(argv=None):
     if not args.quick:
         accuracy(lines, args.photons, args.seed)
     lines.append(f"Report made in {time.time() - t0:.0f} s.")
-    (out / "layered.md").write_text("\n".join(lines) + "\n")
+    (out / ("layered_quick.md" if args.quick else "layered.md")).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
