@@ -51,8 +51,8 @@ def test_reflection_law_matches_chandrasekhar(a):
         ours = tab.bin_mass(0, 0, a, q).sum() + a / (4.0 * (1.0 + mu))
         ref = a * _h_function(a, mu)[0] * h1 / (4.0 * (1.0 + mu))
         assert ours == pytest.approx(ref, rel=0.01), (a, mu)
-    # along the normal the camera takes the tables' collision estimator U, a tally of its own (4e5 packets):
-    # within 0.07% of the identity at every albedo here (the moments' rebuild at mu = 1: 0.04-0.37%); 1% as above
+    # along the normal the camera takes the tables' collision estimator U, a tally of its own (1.2e6 packets):
+    # within 0.33% of the identity at every albedo here (the moments' rebuild at mu = 1: 0.04-0.37%); 1% as above
     ours = tab.bin_mass(0, 0, a, tab.q(("view", 0.0), 0), key=("view", 0.0)).sum() + a / 8.0
     assert ours == pytest.approx(a * h1 * h1 / 8.0, rel=0.01), a
 
@@ -129,8 +129,8 @@ def test_a_regenerated_slice_agrees_within_its_noise():
             assert ok.sum() > 25, (eta, a)
             dev = np.abs(fresh[ok] - ref[ok])
             assert np.all(dev <= 5 * err[ok] + 0.01 * ref[ok]), (eta, a, np.max(dev / err[ok]))
-            # the normal radiance U (the shipped one from 4e5 packets of other seeds) in bands of a decade of
-            # radius from 0.01 to 10 transport mean free paths: within 3% (measured within 1.1%, the same
+            # the normal radiance U (the shipped one from 1.2e6 packets of other seeds) in bands of a decade of
+            # radius from 0.01 to 10 transport mean free paths: within 3% (measured within 0.6%, the same
             # histories serving all three albedos)
             edges = shipped.x_edges
             for lo in (0.01, 0.1, 1.0):
