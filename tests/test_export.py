@@ -154,13 +154,15 @@ def test_mitsuba_renders_the_exported_slab_as_the_profiles_predict(tmp_path, k, 
     if k == 0 and view_deg == 0.0:
         # and both against the exact answer: an isotropic index-matched half-space under light square to
         # it sends pi L / E = (a / 8) H(1)^2 back along the normal (Chandrasekhar 1950, eq. IV.62); the
-        # profiles core is within 0.25% of it (tests/test_exact.py), Mitsuba (1024 spp) within 0.1% in G
-        # and B and 2.0% low in R, where its estimate is most heavy-tailed
+        # profiles core is within 0.53% of it (its tables' collision estimator on the normal, within 0.33% of
+        # the identity summed over its bins, tests/test_exact.py, then resampled in r and integrated here;
+        # 0.25% with the moments' rebuild before), Mitsuba (1024 spp) within 0.1% in G and B and 2.0% low in
+        # R, where its estimate is most heavy-tailed
         from test_exact import _h_function
 
         a = base.sigma_s_prime / (base.sigma_s_prime + base.sigma_a)
         exact = np.array([ac * _h_function(ac, 1.0)[0] ** 2 / 8 for ac in a]) / np.pi
-        np.testing.assert_allclose(want, exact, rtol=0.005)
+        np.testing.assert_allclose(want, exact, rtol=0.0075)
         assert np.all(np.abs(got / exact - 1) <= 0.05 + 3 * noise / exact), (got, exact, noise)
 
 
