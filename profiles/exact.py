@@ -28,11 +28,14 @@ in n and in six angular moments (mu_o^0 .. mu_o^5) of the exit cosine in air.  F
    moments (:data:`RADIANCE_MOMENTS`) as T(mu_i) times a cubic in the internal
    cosine mu_i (:func:`radiance_basis`: the Fresnel transmittance out, which
    plain powers of mu_o cannot follow), its shape smoothed along the radius
-   (:data:`ANGLE_SMOOTHING`) while the flux keeps the tallied value; towards
-   a camera on the normal (view 0 exactly) the tables hold the radiance
-   itself, tallied by a collision estimator (``U``: every event after the
-   first scores the radiance it sends straight up and out), which the
-   moments cannot pin near the beam, where the exit light is peaked;
+   (:data:`ANGLE_SMOOTHING`) while the flux keeps the tallied value; the
+   tables also hold the radiance along the normal itself, tallied by a
+   collision estimator (``U``: every event after the first scores the
+   radiance it sends straight up and out), which the moments cannot pin near
+   the beam, where the exit light is peaked: inside 1-3 transport mean free
+   paths (:data:`NORMAL_TALLY_X`) a view or cone within 10-20 degrees of the
+   normal (:data:`NORMAL_DEG`) takes U's correction to the moments' value
+   on the normal (:meth:`HalfspaceTable._projected`);
 4. index and g between the table's nodes: Lagrange interpolation of log Q at
    equal reduced albedo a' = sigma_s' / sigma_t' and reduced radius
    r sigma_t' (where the similarity relation makes the profiles nearly

@@ -64,9 +64,9 @@ What is tallied and what is closed form:
   decade) with the moments mu_o^0 .. mu_o^3 of its exit cosine in air; the
   profile follows from the bins as for the tables (each bin's annulus mean
   corrected to its centre, a cubic in log r); the radiance towards an oblique
-  camera, or averaged over a cone, is the mass of the exits inside the
-  camera's window of directions (:func:`camera_window`) over the flux,
-  smoothed along r;
+  camera (or over a cone the histories hold no records for, below) is the
+  mass of the exits inside the camera's window of directions
+  (:func:`camera_window`) over the flux, smoothed along r;
 * the radiance towards a camera on the normal is a collision estimator (a
   "next-event" estimate): every event after the first may leave a record of
   the radiance it sends straight up, w p_HG(up) exp(-tau_up) T / eta^2 (the
@@ -528,7 +528,8 @@ class Histories:
     def cone_records(self, window) -> "Histories | None":
         """The cone records that serve ``window`` (mu_lo, 1, 1) (a cone about the normal, as camera_window gives
         it), or None where these histories have none for that cone."""
-        if self.cone is None or len(window) < 3 or window[1] != 1.0 or int(window[2]) != 1:
+        deg = _cone_deg(window)
+        if self.cone is None or deg is None:
             return None
         return self.cone[1] if abs(math.cos(math.radians(self.cone[0])) - float(window[0])) < 1e-12 else None
 
@@ -1003,7 +1004,7 @@ class _Cache:
         if self._refuse and self._min_ess is not None and runs:
             raise FewEffective(f"the histories held reach an effective sample size of {best[-1]:.3g} here, below "
                                f"the pinned {self._min_ess:g}")  # fmt: skip
-        cones = [math.degrees(math.acos(w[0])) for w in windows if len(w) > 2 and w[1] == 1.0 and int(w[2]) == 1]
+        cones = [d for d in map(_cone_deg, windows) if d is not None]
         h = simulate_histories(stack, c, n_photons, seed=seed, progress=progress,
                                cone_deg=cones[0] if cones and cones[0] <= CONE_RECORDS_MAX_DEG else 0.0)  # fmt: skip
         self.simulations += 1
@@ -1319,6 +1320,14 @@ NO_DIRECT = 0
 #: camera_window's n_min for the camera on the normal: not a window of exits but the collision estimator's records
 #: (:attr:`Histories.normal`)
 NORMAL_RECORDS = -1
+
+
+def _cone_deg(window) -> float | None:
+    """The half-angle (degrees) of a window that is a camera's cone about the normal, (mu_lo, 1, 1) as
+    :func:`camera_window` gives it; None for any other window."""
+    if len(window) < 3 or window[1] != 1.0 or int(window[2]) != 1:
+        return None
+    return math.degrees(math.acos(float(window[0])))
 
 
 def camera_window(view_deg: float, cone_deg: float = 0.0) -> tuple[float, float, int]:
